@@ -1,0 +1,54 @@
+"""Make the mpich wheel's libmpi visible before liblammps is loaded.
+
+The `lammps[mpi]` wheel links against libmpi.so.12, which the `mpich` wheel installs in
+`<prefix>/lib`, a folder the dynamic loader does not search. Loading it once with RTLD_GLOBAL
+lets `lammps.lammps()` resolve it, so users never need LD_LIBRARY_PATH.
+"""
+from __future__ import annotations
+
+import ctypes
+import site
+import sys
+from pathlib import Path
+
+_loaded = False
+
+
+def candidate_dirs() -> list[Path]:
+    dirs = [Path(sys.prefix) / "lib", Path(sys.base_prefix) / "lib"]
+    try:
+        dirs.append(Path(site.getuserbase()) / "lib")
+    except Exception:  # pragma: no cover - exotic site configurations
+        pass
+    exe_prefix = Path(sys.executable).resolve().parent.parent
+    dirs.append(exe_prefix / "lib")
+    return dirs
+
+
+def ensure_mpi_loaded() -> None:
+    global _loaded
+    if _loaded:
+        return
+    for d in candidate_dirs():
+        lib = d / "libmpi.so.12"
+        if lib.exists():
+            ctypes.CDLL(str(lib), mode=ctypes.RTLD_GLOBAL)
+            break
+    _loaded = True  # if absent, let liblammps find a system MPI or fail with its own message
+
+
+def new_lammps(extra_args: list[str] | None = None, log: str = "none"):
+    """A LAMMPS instance that prints nothing to the screen."""
+    ensure_mpi_loaded()
+    import lammps  # imported late: needs libmpi first
+
+    args = ["-log", log, "-screen", "none", "-nocite"] + (extra_args or [])
+    return lammps.lammps(cmdargs=args)
+
+
+def mpiexec_path() -> Path | None:
+    for d in candidate_dirs():
+        p = d.parent / "bin" / "mpiexec"
+        if p.exists():
+            return p
+    return None

@@ -1,0 +1,148 @@
+"""Analysis reads a case folder, never a live engine (shared/DESIGN.md principle 5): the dumps
+(through MDAnalysis), `particles.csv` (per-particle peaks tracked at every step) and `ledger.csv`
+(cumulative energies), and writes `timeseries.csv` and the numbers of `summary.json`."""
+from __future__ import annotations
+
+import math
+import warnings
+from dataclasses import dataclass
+from functools import cached_property
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from . import scene as scene_mod
+from .geometry import Grid, disc_union_area, disc_union_mask, ray_cast
+from .laserpath import BeamPath
+
+TIMESERIES_COLUMNS = ["time_s", "laser_x_m", "laser_y_m", "max_temperature_K", "mean_temperature_K", "melt_particles", "melt_area_m2", "laser_absorbed_J"]
+
+
+@dataclass
+class Frame:
+    step: int
+    time: float
+    temperature: np.ndarray  # by particle index (id - 1)
+    xyz: np.ndarray
+
+
+def read_dump(path: Path, dt: float) -> list[Frame]:
+    """Frames of a LAMMPS dump with a temperature column, via MDAnalysis' DumpReader."""
+    import MDAnalysis as mda
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # masses and dt are not in a dump; we do not need them
+        u = mda.Universe(str(path), format="LAMMPSDUMP", additional_columns=["temperature"])
+        order = np.argsort(u.atoms.ids)
+        frames = []
+        for ts in u.trajectory:
+            step = int(ts.data["step"])
+            frames.append(Frame(step, step * dt, np.asarray(ts.data["temperature"], float)[order], np.asarray(ts.positions, float)[order]))
+    return frames
+
+
+class Case:
+    """A finished run's folder, read back."""
+
+    def __init__(self, folder: Path):
+        self.folder = Path(folder)
+        self.scene = scene_mod.load(self.folder / "scene.toml")
+        self.particles = pd.read_csv(self.folder / "particles.csv")
+        self.ledger = pd.read_csv(self.folder / "ledger.csv")
+
+    @cached_property
+    def dt(self) -> float:
+        import json
+
+        return json.loads((self.folder / "run.json").read_text())["timestep_s"]
+
+    @cached_property
+    def frames(self) -> list[Frame]:
+        dump = self.folder / "dump.lammpstrj"
+        return read_dump(dump, self.dt) if dump.exists() else []
+
+    @property
+    def radius(self) -> np.ndarray:
+        return self.particles["radius_m"].to_numpy()
+
+    @property
+    def xyz(self) -> np.ndarray:
+        return self.particles[["x_m", "y_m", "z_m"]].to_numpy()
+
+    @cached_property
+    def grid(self) -> Grid:
+        b = self.scene.bed
+        return Grid.for_bed(b.length, b.width, float(self.radius.min()))
+
+    @cached_property
+    def owner(self) -> np.ndarray:
+        return ray_cast(self.grid, self.xyz, self.radius)
+
+    @property
+    def ts_sinter(self) -> float:
+        return self.scene.material.sintering_temperature
+
+    def fused_mask(self) -> np.ndarray:
+        return self.particles["peak_temperature_K"].to_numpy() >= self.ts_sinter
+
+    def timeseries(self) -> pd.DataFrame:
+        path = BeamPath(self.scene.laser)
+        by_time = {round(f.time / self.dt): f for f in self.frames}
+        rows = []
+        for _, led in self.ledger.iterrows():
+            t = float(led["time_s"])
+            f = by_time.get(round(t / self.dt))
+            bx, by = path.position(t) if self.scene.effects.laser else (math.nan, math.nan)
+            if f is not None:
+                melt = f.temperature >= self.ts_sinter
+                area = disc_union_area(self.grid, f.xyz[melt], self.radius[melt])
+                n_melt = int(melt.sum())
+            else:
+                n_melt, area = -1, math.nan
+            rows.append({
+                "time_s": t, "laser_x_m": float(bx), "laser_y_m": float(by),
+                "max_temperature_K": float(led["max_temperature_K"]), "mean_temperature_K": float(led["mean_temperature_K"]),
+                "melt_particles": n_melt, "melt_area_m2": area, "laser_absorbed_J": float(led["laser_absorbed_J"]),
+            })
+        return pd.DataFrame(rows, columns=TIMESERIES_COLUMNS)
+
+    def fused(self) -> dict:
+        m = self.fused_mask()
+        xyz, r = self.xyz[m], self.radius[m]
+        out = {"particles": int(m.sum()), "area_m2": 0.0, "width_m": 0.0, "depth_m": 0.0, "length_m": 0.0,
+               "taken_at_s": float(self.ledger["time_s"].iloc[-1])}
+        if not m.any():
+            return out
+        p = np.asarray(self.scene.laser.path, float)
+        u = (p[1] - p[0]) / np.linalg.norm(p[1] - p[0])  # along the first path segment
+        n = np.array([-u[1], u[0]])
+        along, across = xyz[:, :2] @ u, xyz[:, :2] @ n
+        out.update({
+            "area_m2": disc_union_area(self.grid, xyz, r),
+            "length_m": float((along + r).max() - (along - r).min()),
+            "width_m": float((across + r).max() - (across - r).min()),
+            "depth_m": float((xyz[:, 2] + r).max() - (xyz[:, 2] - r).min()),
+        })
+        return out
+
+    def fused_image(self) -> np.ndarray:
+        m = self.fused_mask()
+        return disc_union_mask(self.grid, self.xyz[m], self.radius[m])
+
+    def energy(self) -> dict:
+        last = self.ledger.iloc[-1]
+        absorbed = float(last["laser_absorbed_J"])
+        losses = float(last["convection_J"] + last["radiation_J"] + last["plate_J"])
+        stored = float(last["stored_J"])
+        scale = absorbed if absorbed > 0 else max(abs(stored), abs(losses), 1e-300)
+        return {
+            "laser_absorbed_J": absorbed, "convection_J": float(last["convection_J"]),
+            "radiation_J": float(last["radiation_J"]), "plate_J": float(last["plate_J"]),
+            "stored_J": stored, "balance_error": abs(stored - (absorbed - losses)) / scale,
+        }
+
+    def peak(self) -> tuple[float, float]:
+        pk = self.particles["peak_temperature_K"].to_numpy()
+        i = int(np.argmax(pk))
+        return float(pk[i]), float(self.particles["time_of_peak_s"].iloc[i])

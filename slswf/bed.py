@@ -1,0 +1,317 @@
+"""The powder bed: a real poured packing made with LAMMPS, cached by its parameters and seed.
+
+The bed deck (lammps_inputs/bed.lmp) is separate from the heating run's deck. A built bed is a
+folder with `bed.data` (LAMMPS data file: id type diameter density x y z), `bed.json` (what it is
+and how it was made), the deck `in.bed.lammps` and its log.
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import os
+import shutil
+import tempfile
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from .deck import fmt
+from .geometry import Grid, ray_cast
+from .scene import Scene
+
+BED_ALGORITHM = 1  # bump when the pouring recipe changes: invalidates cached beds
+GRAVITY = 9.81
+POUR_RESTITUTION = 0.3  # [A] numerical pour damping; the bed is frozen before heating
+POUR_FRICTION = 0.5  # [A] PA12 powder inter-particle friction, typical 0.3-0.6
+POUR_OVERLAP = 2e-3  # [A] target static overlap / r_min at the bottom of the bed
+
+
+@dataclass
+class BedData:
+    xyz: np.ndarray  # (N, 3) m
+    radius: np.ndarray  # (N,) m
+    density: float
+    info: dict = field(default_factory=dict)
+    folder: Path | None = None
+
+    @property
+    def n(self) -> int:
+        return len(self.radius)
+
+    @property
+    def mass(self) -> np.ndarray:
+        return self.density * 4.0 / 3.0 * math.pi * self.radius**3
+
+    def contacts(self) -> tuple[np.ndarray, np.ndarray]:
+        """Pairs (i, j) in contact and their overlaps delta = r_i + r_j - d > 0."""
+        tree = cKDTree(self.xyz)
+        pairs = tree.query_pairs(2 * float(self.radius.max()), output_type="ndarray")
+        if len(pairs) == 0:
+            return np.zeros((0, 2), dtype=np.int64), np.zeros(0)
+        d = np.linalg.norm(self.xyz[pairs[:, 0]] - self.xyz[pairs[:, 1]], axis=1)
+        delta = self.radius[pairs[:, 0]] + self.radius[pairs[:, 1]] - d
+        keep = delta > 0
+        return pairs[keep], delta[keep]
+
+    def plate_overlaps(self) -> np.ndarray:
+        return np.maximum(self.radius - self.xyz[:, 2], 0.0)
+
+
+def bed_key(scene: Scene) -> str:
+    b = scene.bed
+    spec = {
+        "algorithm": BED_ALGORITHM,
+        "length": b.length, "width": b.width, "thickness": b.thickness,
+        "particle_radius": b.particle_radius, "distribution": b.radius_distribution,
+        "r_min": b.r_min, "r_max": b.r_max, "sigma": b.radius_sigma,
+        "density": scene.material.density, "seed": scene.seed, "packing": b.packing,
+    }
+    return hashlib.sha256(json.dumps(spec, sort_keys=True).encode()).hexdigest()[:16]
+
+
+def cache_root() -> Path:
+    return Path(os.environ.get("SLSWF_CACHE", Path.home() / ".cache" / "slswf")) / "beds"
+
+
+def sample_radii(scene: Scene, rng: np.random.Generator) -> np.ndarray:
+    b = scene.bed
+    target = 0.58 * b.length * b.width * b.thickness  # solid volume of a random poured packing
+    out: list[np.ndarray] = []
+    vol = 0.0
+    while vol < target:
+        k = 4096
+        if b.radius_distribution == "monodisperse":
+            r = np.full(k, b.particle_radius)
+        elif b.radius_distribution == "uniform":
+            r = rng.uniform(b.r_min, b.r_max, k)
+        else:  # lognormal with median particle_radius, truncated to [r_min, r_max]
+            r = b.particle_radius * np.exp(rng.normal(0.0, b.radius_sigma, k))
+            r = r[(r >= b.r_min) & (r <= b.r_max)]
+        cum = vol + np.cumsum(4.0 / 3.0 * math.pi * r**3)
+        stop = np.searchsorted(cum, target) + 1
+        out.append(r[:stop])
+        vol = float(cum[min(stop, len(cum)) - 1])
+    radii = np.concatenate(out)
+    if len(radii) > b.max_particles:
+        from .errors import SceneError
+
+        raise SceneError("bed.max_particles", f"the bed needs {len(radii)} particles, above the limit {b.max_particles}; enlarge the particles, shrink the bed or raise the limit")
+    return radii
+
+
+def initial_positions(scene: Scene, radii: np.ndarray, rng: np.random.Generator) -> tuple[np.ndarray, float]:
+    """A loose jittered lattice, large particles and small in random order; returns (xyz, box height)."""
+    b = scene.bed
+    rmax = float(radii.max())
+    s = 2.2 * rmax
+    nx, ny = int(b.length // s), int(b.width // s)
+    nz = int(math.ceil(len(radii) / (nx * ny)))
+    ix, iy, iz = np.meshgrid(np.arange(nx), np.arange(ny), np.arange(nz), indexing="ij")
+    sites = np.stack([ix.ravel(), iy.ravel(), iz.ravel()], axis=1).astype(float)
+    sites = sites[np.lexsort((rng.random(len(sites)), sites[:, 2]))][: len(radii)]  # fill from the bottom
+    x0 = (b.length - nx * s) / 2 + (sites[:, 0] + 0.5) * s
+    y0 = (b.width - ny * s) / 2 + (sites[:, 1] + 0.5) * s
+    z0 = (sites[:, 2] + 0.5) * s
+    jitter = (s / 2 - rmax) * 0.9
+    xyz = np.stack([x0, y0, z0], axis=1) + rng.uniform(-jitter, jitter, (len(radii), 3))
+    return xyz, (nz + 2) * s
+
+
+def write_data(path: Path, xyz: np.ndarray, radius: np.ndarray, density: float, box: tuple[float, float, float]) -> None:
+    lines = [
+        "slswf bed (atom_style sphere: id type diameter density x y z)",
+        "",
+        f"{len(radius)} atoms",
+        "1 atom types",
+        "",
+        f"0.0 {fmt(box[0])} xlo xhi",
+        f"0.0 {fmt(box[1])} ylo yhi",
+        f"0.0 {fmt(box[2])} zlo zhi",
+        "",
+        "Atoms # sphere",
+        "",
+    ]
+    lines += [f"{i + 1} 1 {2 * r:.17g} {density:.17g} {x:.17g} {y:.17g} {z:.17g}" for i, (r, (x, y, z)) in enumerate(zip(radius, xyz))]
+    path.write_text("\n".join(lines) + "\n")
+
+
+def read_data(path: Path) -> tuple[np.ndarray, np.ndarray, float, tuple[float, float, float]]:
+    text = path.read_text().splitlines()
+    box = []
+    for ln in text:
+        if ln.endswith(("xlo xhi", "ylo yhi", "zlo zhi")):
+            box.append(float(ln.split()[1]))
+    start = next(i for i, ln in enumerate(text) if ln.startswith("Atoms")) + 2
+    rows = np.array([ln.split() for ln in text[start:] if ln.strip()], dtype=float)
+    rows = rows[np.argsort(rows[:, 0])]
+    return rows[:, 4:7].copy(), rows[:, 2] / 2.0, float(rows[0, 3]), (box[0], box[1], box[2])
+
+
+def pour_parameters(scene: Scene, radii: np.ndarray) -> dict[str, float]:
+    b = scene.bed
+    rho = scene.material.density
+    r_mean = float(radii.mean())
+    load = rho * GRAVITY * 0.6 * b.thickness * (2 * r_mean) ** 2  # column weight on a bottom particle
+    kn = load / (POUR_OVERLAP * float(radii.min()))
+    m_min = rho * 4.0 / 3.0 * math.pi * float(radii.min()) ** 3
+    t_contact = math.pi * math.sqrt(m_min / 2 / kn)
+    return {
+        "kn": kn, "kt": 2.0 / 7.0 * kn, "restitution": POUR_RESTITUTION, "friction": POUR_FRICTION,
+        "contact_time": t_contact, "timestep": t_contact / 25.0, "skin": 0.2 * float(radii.min()),
+    }
+
+
+def pour_deck(scene: Scene, pour: dict[str, float]) -> str:
+    template = resources.files("slswf.lammps_inputs").joinpath("bed.lmp").read_text()
+    return template.format(
+        skin=fmt(pour["skin"]), kn=fmt(pour["kn"]), kt=fmt(pour["kt"]),
+        restitution=fmt(pour["restitution"]), friction=fmt(pour["friction"]),
+        length=fmt(scene.bed.length), width=fmt(scene.bed.width), timestep=fmt(pour["timestep"]),
+    )
+
+
+def _pour(scene: Scene, work: Path, progress: bool) -> dict:
+    from ._mpi import new_lammps
+
+    rng = np.random.default_rng(scene.seed)
+    radii = sample_radii(scene, rng)
+    xyz0, height = initial_positions(scene, radii, rng)
+    box = (scene.bed.length, scene.bed.width, height)
+    write_data(work / "init.data", xyz0, radii, scene.material.density, box)
+    pour = pour_parameters(scene, radii)
+    deck = pour_deck(scene, pour)
+    (work / "in.bed.lammps").write_text(deck)
+
+    cwd = os.getcwd()
+    os.chdir(work)
+    lmp = new_lammps(log="log.bed.lammps")
+    try:
+        lmp.commands_string(deck)
+        g_r = math.sqrt(GRAVITY * float(radii.min()))
+        v_rest = 1e-3 * g_r  # at rest: every particle slower than 0.1 % of sqrt(g r)
+        chunk = max(1, int(round(2e-3 / pour["timestep"])))
+        t_fall = math.sqrt(2 * height / GRAVITY)  # nothing can be at rest before the top layer lands
+        t_max, t = 0.5 + 4 * t_fall, 0.0
+        settled = False
+        bar = _bar(progress, "pouring bed", t_max)
+        while t < t_max:
+            lmp.command(f"run {chunk}" + (" pre no post no" if t > 0 else ""))
+            t += chunk * pour["timestep"]
+            vmax = math.sqrt(max(lmp.get_thermo("c_vmax"), 0.0))
+            if bar is not None:
+                bar.update(chunk * pour["timestep"])
+                bar.set_postfix(vmax=f"{vmax:.2e} m/s")
+            if t > 2 * t_fall and vmax < v_rest:
+                settled = True
+                break
+        if bar is not None:
+            bar.close()
+        n_now = lmp.get_natoms()
+        tag = lmp.numpy.extract_atom("id")[: lmp.extract_setting("nlocal")].copy()
+        x = lmp.numpy.extract_atom("x")[: len(tag)].copy()
+        rr = lmp.numpy.extract_atom("radius")[: len(tag)].copy()
+    finally:
+        lmp.close()
+        os.chdir(cwd)
+    order = np.argsort(tag)
+    xyz, radius = x[order], rr[order]
+    if n_now != len(radii):
+        raise RuntimeError(f"bed pour lost atoms: {len(radii) - n_now}")
+    top = float((xyz[:, 2] + radius).max())
+    write_data(work / "bed.data", xyz, radius, scene.material.density, (scene.bed.length, scene.bed.width, top + 4 * float(radius.max())))
+    return {"pour": pour, "settled": settled, "settle_time_s": t, "v_rest_m_s": v_rest}
+
+
+def _bar(progress: bool, desc: str, total: float):
+    if not progress:
+        return None
+    from tqdm import tqdm
+
+    return tqdm(total=total, desc=desc, unit="s", bar_format="{l_bar}{bar}| {n:.3f}/{total:.3f} s sim {postfix}")
+
+
+def statistics(bed: BedData, scene: Scene) -> dict:
+    pairs, delta = bed.contacts()
+    n = bed.n
+    z = 2.0 * len(pairs) / n
+    grid = Grid.for_bed(scene.bed.length, scene.bed.width, float(bed.radius.min()))
+    owner = ray_cast(grid, bed.xyz, bed.radius)
+    # surface height: mean height where the vertical rays hit the bed
+    seen = owner >= 0
+    # packing fraction below the mean top of the surface particles (minus one radius for the rough top)
+    surf = np.unique(owner[seen])
+    h_top = float(np.mean(bed.xyz[surf, 2]))
+    inside = bed.xyz[:, 2] < h_top
+    vol = float(np.sum(4.0 / 3.0 * math.pi * bed.radius[inside] ** 3))
+    phi = vol / (scene.bed.length * scene.bed.width * h_top)
+    return {
+        "particles": n,
+        "packing_fraction": phi,
+        "mean_coordination": z,
+        "contacts": int(len(pairs)),
+        "rattlers": int(n - len(np.unique(pairs))) if len(pairs) else n,
+        "mean_overlap_over_radius": float(np.mean(delta / bed.radius[pairs[:, 0]])) if len(pairs) else 0.0,
+        "height_m": float((bed.xyz[:, 2] + bed.radius).max()),
+        "surface_height_m": h_top,
+        "surface_particles": int(len(surf)),
+    }
+
+
+def build(scene: Scene, progress: bool = False, cache: Path | None = None) -> BedData:
+    """The bed of a scene, poured once and then taken from the cache."""
+    root = cache or cache_root()
+    folder = root / bed_key(scene)
+    if (folder / "bed.json").exists():
+        return load(folder)
+    root.mkdir(parents=True, exist_ok=True)
+    work = Path(tempfile.mkdtemp(prefix="bed-", dir=root))
+    try:
+        info = _pour(scene, work, progress)
+        xyz, radius, density, _ = read_data(work / "bed.data")
+        bed = BedData(xyz=xyz, radius=radius, density=density)
+        info["stats"] = statistics(bed, scene)
+        info["key"] = folder.name
+        info["scene_bed"] = scene.bed.model_dump(mode="json")
+        info["seed"] = scene.seed
+        (work / "bed.json").write_text(json.dumps(info, indent=2))
+        try:
+            work.rename(folder)  # atomic: a half-built bed is never found
+        except OSError:  # another process finished first
+            shutil.rmtree(work, ignore_errors=True)
+    except BaseException:
+        shutil.rmtree(work, ignore_errors=True)
+        raise
+    return load(folder)
+
+
+def load(folder: Path) -> BedData:
+    xyz, radius, density, _ = read_data(folder / "bed.data")
+    info = json.loads((folder / "bed.json").read_text())
+    return BedData(xyz=xyz, radius=radius, density=density, info=info, folder=folder)
+
+
+def copy_into(bed: BedData, dest: Path) -> None:
+    """Put the bed's files in a case folder so that the case runs from its own folder."""
+    assert bed.folder is not None
+    for name in ("bed.data", "bed.json", "in.bed.lammps", "log.bed.lammps"):
+        src = bed.folder / name
+        if src.exists():
+            shutil.copy2(src, dest / name)
+
+
+def from_arrays(xyz: np.ndarray, radius: np.ndarray, density: float, folder: Path | None = None) -> BedData:
+    """A hand-made bed (tests: two spheres, a single particle on the plate)."""
+    bed = BedData(xyz=np.asarray(xyz, float), radius=np.asarray(radius, float), density=density)
+    bed.info = {"pour": None, "stats": {"particles": bed.n}}
+    if folder is not None:
+        folder.mkdir(parents=True, exist_ok=True)
+        top = float((bed.xyz[:, 2] + bed.radius).max())
+        box = (float((bed.xyz[:, 0] + bed.radius).max()), float((bed.xyz[:, 1] + bed.radius).max()), top + 4 * float(bed.radius.max()))
+        write_data(folder / "bed.data", bed.xyz, bed.radius, density, box)
+        (folder / "bed.json").write_text(json.dumps(bed.info))
+        bed.folder = folder
+    return bed

@@ -1,0 +1,90 @@
+"""One case from scene to case folder: validate, bed, time step, run, analyse, report."""
+from __future__ import annotations
+
+import json
+import shutil
+import traceback
+from pathlib import Path
+
+from . import __version__
+from . import bed as bed_mod
+from .analysis import Case
+from .casefolder import SUMMARY, atomic_write, failed_summary, write_json
+from .errors import RunError, SceneError
+from .model import Model
+from .scene import Scene
+from .stability import Timestep, choose
+from .units import kelvin_to_celsius
+
+
+def prepare(scene: Scene, bed: bed_mod.BedData | None = None, progress: bool = False) -> tuple[Model, Timestep]:
+    """Everything that can refuse the scene, before any file is written."""
+    from .effects import enabled
+
+    enabled(scene)  # unknown or unavailable effects
+    bed = bed or bed_mod.build(scene, progress=progress)
+    model = Model(scene, bed)
+    return model, choose(model)
+
+
+def run(scene: Scene, out: Path, bed: bed_mod.BedData | None = None, progress: bool = False,
+        prepared: tuple[Model, Timestep] | None = None) -> dict:
+    """Run a case into `out` and return its summary. Bad input raises SceneError before `out` exists
+    or is touched; a failed run leaves a summary with status "failed"."""
+    from .engines.lammps_engine import ENGINE, Runner, lammps_version
+
+    model, ts = prepared or prepare(scene, bed, progress)
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / SUMMARY).unlink(missing_ok=True)  # a rerun never leaves an old "ok" beside new files
+    for stale in ("timeseries.csv", "ledger.csv", "particles.csv", "dump.lammpstrj", "run.json"):
+        (out / stale).unlink(missing_ok=True)
+    shutil.rmtree(out / "figures", ignore_errors=True)
+    atomic_write(out / "scene.toml", scene.to_toml())
+    if model.bed.folder is not None:
+        bed_mod.copy_into(model.bed, out)
+    version = lammps_version()
+    base = {"engine": ENGINE, "engine_version": version, "particles": model.bed.n, "timestep_s": ts.dt, "steps": ts.steps}
+    try:
+        info = Runner(model, ts, progress=progress).run(out)
+        write_json(out / "run.json", {**info, "engine": ENGINE, "engine_version": version,
+                                       "limits": [l.__dict__ for l in ts.limits]})
+        summary = summarise(out, info, version, model, ts)
+    except (RunError, Exception) as e:  # a failed case is recorded, never half-reported
+        msg = str(e) if isinstance(e, RunError) else f"{type(e).__name__}: {e}"
+        if not isinstance(e, RunError):
+            (out / "traceback.txt").write_text(traceback.format_exc())
+        summary = failed_summary(msg, **base, slswf_version=__version__)
+        summary.pop("slswf_version", None)
+        summary["slswf_version"] = __version__
+    write_json(out / SUMMARY, summary)
+    return summary
+
+
+def summarise(out: Path, info: dict, version: str, model: Model, ts: Timestep) -> dict:
+    from . import report
+    from .engines.lammps_engine import ENGINE
+
+    case = Case(out)
+    series = case.timeseries()
+    atomic_write(out / "timeseries.csv", series.to_csv(index=False, float_format="%.10g"))
+    peak, t_peak = case.peak()
+    scene = model.scene
+    summary = {
+        "status": "ok", "error": None, "engine": ENGINE, "engine_version": version, "slswf_version": __version__,
+        "particles": info["particles"], "timestep_s": ts.dt, "steps": ts.steps,
+        "simulated_time_s": ts.steps * ts.dt, "wall_time_s": info["wall_time_s"],
+        "peak_temperature_K": peak, "peak_temperature_C": kelvin_to_celsius(peak), "time_of_peak_s": t_peak,
+        "fused": case.fused(), "energy": case.energy(),
+        "laser_incident_J": scene.laser.power * min(scene.laser.scan_time, ts.steps * ts.dt) if scene.effects.laser else 0.0,
+        "effects": list(scene.effects.enabled),
+        "timestep_limit": {"effect": ts.binding.effect, "dt_max_s": ts.binding.dt_max} if ts.binding else None,
+        "bed": model.bed.info.get("stats", {}) | {"effective_conductivity_W_mK": model.effective_conductivity(),
+                                                   "contact_conductance_mean_W_K": float(model.contact_conductance.mean()) if len(model.pairs) else 0.0},
+    }
+    summary["figures"] = [str(p.relative_to(out)) for p in report.case_figures(case, series)]
+    return summary
+
+
+def load_summary(out: Path) -> dict:
+    return json.loads((Path(out) / SUMMARY).read_text())

@@ -1,0 +1,65 @@
+"""Deck generation: a pure function of (scene, bed) to text. No I/O beyond reading the
+templates shipped in the package, no LAMMPS instance. Only validated numbers and our own
+identifiers reach a deck (a LAMMPS deck can run shell commands)."""
+from __future__ import annotations
+
+import math
+from importlib import resources
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from .model import Model
+    from .stability import Timestep
+
+
+def fmt(x: float) -> str:
+    """A validated finite number as LAMMPS reads it (round-trip exact)."""
+    x = float(x)
+    if not math.isfinite(x):
+        raise ValueError(f"non-finite number {x!r} cannot enter a deck")
+    return repr(x)
+
+
+def _template(name: str) -> str:
+    return resources.files("slswf.lammps_inputs").joinpath(name).read_text()
+
+
+def effects_block(model: "Model") -> str:
+    from .effects import base, contact_law, enabled
+
+    effs = enabled(model.scene)
+    law = contact_law(model)
+    parts: list[str] = []
+    if any(e.uses_contacts for e in effs):
+        heat = "".join(e.pair_heat(model) for e in effs)
+        parts.append(base.fragment("contact", heat=heat, **law))
+    if any(e.uses_plate_wall for e in effs):
+        heat = "".join(e.wall_heat(model) for e in effs)
+        temp = f" temperature {fmt(model.scene.environment.plate_temperature)}" if heat else ""
+        parts.append(base.fragment("wall", heat=heat, temperature=temp, **law))
+    for e in effs:
+        frag = e.fragment(model)
+        if frag:
+            parts.append(frag)
+    return "\n".join(parts) + ("\n" if parts else "")
+
+
+def run_deck(model: "Model", ts: "Timestep", version: str = "") -> str:
+    """The heating run's deck for (scene, bed) with the chosen time step."""
+    s = model.scene
+    frozen = not s.effects.mechanics
+    dump = ""
+    if s.output.dumps:
+        dump = (
+            f"dump            field all custom {ts.steps_per_output} dump.lammpstrj id type radius x y z c_T[1]\n"
+            "dump_modify     field colname c_T[1] temperature sort id format float %.10g\n"
+        )
+    return _template("run.lmp").format(
+        name=s.name, version=version, effects=", ".join(s.effects.enabled) or "none",
+        dt=fmt(ts.dt), binding=f"limited by {ts.binding.effect}" if ts.binding else "no limit",
+        steps=ts.steps, steps_per_output=ts.steps_per_output,
+        t_initial=fmt(s.bed.temperature), cp=fmt(s.material.specific_heat),
+        skin=fmt(0.2 * float(model.bed.radius.min())),
+        neigh_modify="once yes" if frozen else "delay 0 every 1 check yes",
+        effects_block=effects_block(model), dump=dump,
+    )

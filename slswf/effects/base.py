@@ -1,0 +1,69 @@
+"""What an effect declares (shared/DESIGN.md principle 2): the scene fields it needs, its LAMMPS
+fragment (a template in fixes/), its limit on the time step, its terms in the energy ledger, and,
+where LAMMPS cannot express it, a per-step hook run through `fix external`."""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from importlib import resources
+from typing import TYPE_CHECKING, Callable
+
+import numpy as np
+
+if TYPE_CHECKING:
+    from ..model import Model
+
+
+@dataclass(frozen=True)
+class Limit:
+    effect: str
+    dt_max: float  # s
+    reason: str
+
+
+@dataclass
+class StepState:
+    """What a per-step hook sees: local rows (bed indices), temperatures, the heat-flow array to add to."""
+
+    rows: np.ndarray
+    temperature: np.ndarray
+    heatflow: np.ndarray
+    t_mid: float  # midpoint of the step being integrated, s
+    dt: float
+
+
+# A hook returns the heat it added this step (W, summed over local particles) for the ledger.
+Hook = Callable[[StepState], float]
+
+
+def fragment(name: str, **values: str) -> str:
+    """The effect's LAMMPS fragment from fixes/<name>.lmp, filled with validated, formatted values."""
+    text = resources.files("slswf.fixes").joinpath(f"{name}.lmp").read_text()
+    return text.format(**values).rstrip() + "\n"
+
+
+class Effect:
+    name: str = ""
+    requires: tuple[str, ...] = ()
+    ledger_term: str | None = None  # summary.json energy field it fills (losses are positive)
+    uses_contacts: bool = False  # needs the granular pair style
+    uses_plate_wall: bool = False
+
+    def limit(self, model: "Model", dt_context: dict) -> list[Limit]:
+        return []
+
+    def fragment(self, model: "Model") -> str:
+        return ""
+
+    def pair_heat(self, model: "Model") -> str:
+        return ""
+
+    def wall_heat(self, model: "Model") -> str:
+        return ""
+
+    def hook(self, model: "Model") -> Hook | None:
+        """Per-step Python hook (fix external); None when LAMMPS does it all."""
+        return None
+
+    def ledger_rate(self, model: "Model") -> Hook | None:
+        """For terms LAMMPS applies natively: the same rate evaluated for the ledger only."""
+        return None

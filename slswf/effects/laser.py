@@ -1,0 +1,72 @@
+"""The moving Gaussian beam (seed paper eq. 11-13): what each particle sees, and what it absorbs."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from ..laserpath import BeamPath, gaussian_flux
+from .base import Effect, Limit, StepState, fragment
+
+LASER_TRAVEL_FRACTION = 0.5  # v dt <= 0.5 r_l: peaks converged to 0.1 K (lammps-notes.md)
+
+
+class LaserSource:
+    """Absorbed power per particle at time t: A x the Gaussian flux summed over the pixels each
+    particle owns in the ray-cast map. The pixels tile the bed top, so a beam wholly over the bed
+    deposits A P whatever the particle size."""
+
+    def __init__(self, model):
+        s = model.scene
+        self.n = model.bed.n
+        self.owner = model.owner
+        self.h = model.grid.h
+        self.path = BeamPath(s.laser)
+        self.power, self.radius = s.laser.power, s.laser.radius
+        self.absorptivity = s.material.absorptivity
+        self.reach = 4.0 * s.laser.radius  # flux beyond is < 1e-13 of the peak
+
+    def window(self, t: float):
+        bx, by = self.path.position(t)
+        nx, ny = self.owner.shape
+        i0, i1 = max(0, int((bx - self.reach) / self.h)), min(nx, int(math.ceil((bx + self.reach) / self.h)))
+        j0, j1 = max(0, int((by - self.reach) / self.h)), min(ny, int(math.ceil((by + self.reach) / self.h)))
+        dx = (np.arange(i0, i1) + 0.5) * self.h - bx
+        dy = (np.arange(j0, j1) + 0.5) * self.h - by
+        q = gaussian_flux(dx[:, None] ** 2 + dy[None, :] ** 2, self.power, self.radius) * self.h**2
+        return self.owner[i0:i1, j0:j1], q
+
+    def absorbed(self, t: float) -> np.ndarray:
+        if not self.path.is_on(t) or self.power == 0.0:
+            return np.zeros(self.n)
+        own, q = self.window(t)
+        lit = own >= 0
+        return self.absorptivity * np.bincount(own[lit], weights=q[lit], minlength=self.n)
+
+
+class Laser(Effect):
+    name = "laser"
+    requires = ("material.absorptivity",)
+    ledger_term = "laser_absorbed_J"
+
+    def fragment(self, model) -> str:
+        L = model.scene.laser
+        path = "[" + ", ".join(f"({x:g}, {y:g})" for x, y in L.path) + "]"
+        return fragment(
+            "laser", power=f"{L.power:g}", radius=f"{L.radius:g}", speed=f"{L.speed:g}", path=path,
+            t_end=f"{L.scan_time:.6g}", absorptivity=f"{model.scene.material.absorptivity:g}", pixel=f"{model.grid.h:.3g}",
+        )
+
+    def limit(self, model, ctx) -> list[Limit]:
+        L = model.scene.laser
+        return [Limit(self.name, LASER_TRAVEL_FRACTION * L.radius / L.speed, f"beam travel per step <= {LASER_TRAVEL_FRACTION} r_l")]
+
+    def hook(self, model):
+        src = LaserSource(model)
+
+        def add(s: StepState) -> float:
+            p = src.absorbed(s.t_mid)[s.rows]
+            s.heatflow += p
+            return float(p.sum())
+
+        return add

@@ -1,0 +1,35 @@
+"""Particle motion: contact forces (eq. 2-3), walls (eq. 8), gravity, explicit integration (eq. 14).
+Off means a frozen bed: no integrator, no gravity, the neighbour list built once."""
+from __future__ import annotations
+
+import math
+
+from ..deck import fmt
+from .base import Effect, Limit, fragment
+
+CONTACT_TIME_FRACTION = 1.0 / 20.0  # dt <= t_c/20 for a linear spring (literature.md)
+
+
+def contact_law(model) -> dict[str, str]:
+    """Hooke parameters: the bed's pour values (a numerical stiffness; see bed.py)."""
+    pour = model.bed.info.get("pour") or {}
+    kn = pour.get("kn", 1.0)
+    return {
+        "kn": fmt(kn), "kt": fmt(pour.get("kt", 2.0 / 7.0 * kn)),
+        "restitution": fmt(pour.get("restitution", 0.3)), "friction": fmt(pour.get("friction", 0.5)),
+    }
+
+
+class Mechanics(Effect):
+    name = "mechanics"
+    uses_contacts = True
+    uses_plate_wall = True
+
+    def fragment(self, model) -> str:
+        return fragment("mechanics", length=fmt(model.scene.bed.length), width=fmt(model.scene.bed.width), **contact_law(model))
+
+    def limit(self, model, ctx) -> list[Limit]:
+        kn = float(contact_law(model)["kn"])
+        m_eff = float(model.bed.mass.min()) / 2.0
+        t_c = math.pi * math.sqrt(m_eff / kn)
+        return [Limit(self.name, CONTACT_TIME_FRACTION * t_c, f"t_c/20, t_c = pi sqrt(m*/kn) = {t_c:.3g} s")]

@@ -1,0 +1,18 @@
+"""Errors that the command line turns into exit statuses."""
+
+
+class SceneError(ValueError):
+    """Bad user input. `field` names the scene field (dotted path) at fault."""
+
+    def __init__(self, field: str, message: str):
+        self.field = field
+        self.message = message
+        super().__init__(f"{field}: {message}")
+
+
+class StabilityError(SceneError):
+    """An explicit time step above an effect's stable limit."""
+
+
+class RunError(RuntimeError):
+    """A run stopped by a guard (NaN, impossible temperature, lost atoms) or by LAMMPS."""

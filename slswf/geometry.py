@@ -1,0 +1,89 @@
+"""Top-plane geometry on a pixel grid: what the beam sees (vertical ray casting) and the area of
+a union of projected discs. One grid serves both, so lit areas tile the bed top exactly."""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class Grid:
+    """Square pixels of side `h` covering [0, nx h] x [0, ny h]."""
+
+    h: float
+    nx: int
+    ny: int
+
+    @classmethod
+    def for_bed(cls, length: float, width: float, r_min: float, max_pixels: int = 4_000_000) -> "Grid":
+        h = r_min / 5.0  # 5 pixels per radius: lit areas within ~1 % per particle, exact in sum
+        while (length / h) * (width / h) > max_pixels:
+            h *= 1.25
+        return cls(h=h, nx=int(np.ceil(length / h)), ny=int(np.ceil(width / h)))
+
+    @property
+    def xc(self) -> np.ndarray:
+        return (np.arange(self.nx) + 0.5) * self.h
+
+    @property
+    def yc(self) -> np.ndarray:
+        return (np.arange(self.ny) + 0.5) * self.h
+
+
+def _stamp(grid: Grid, xyz: np.ndarray, r: np.ndarray, chunk: int = 20000):
+    """Yield (particle index, pixel ix, pixel iy, rho^2) for every pixel centre inside each disc."""
+    n = len(r)
+    for start in range(0, n, chunk):
+        sl = slice(start, min(n, start + chunk))
+        rr = r[sl]
+        half = int(np.ceil(rr.max() / grid.h)) + 1
+        off = np.arange(-half, half + 1)
+        ox, oy = np.meshgrid(off, off, indexing="ij")
+        ox, oy = ox.ravel(), oy.ravel()
+        cx = np.floor(xyz[sl, 0] / grid.h).astype(np.int64)
+        cy = np.floor(xyz[sl, 1] / grid.h).astype(np.int64)
+        ix = cx[:, None] + ox[None, :]
+        iy = cy[:, None] + oy[None, :]
+        dx = (ix + 0.5) * grid.h - xyz[sl, 0, None]
+        dy = (iy + 0.5) * grid.h - xyz[sl, 1, None]
+        rho2 = dx * dx + dy * dy
+        inside = (rho2 <= rr[:, None] ** 2) & (ix >= 0) & (ix < grid.nx) & (iy >= 0) & (iy < grid.ny)
+        pi, _ = np.nonzero(inside)
+        yield pi + start, ix[inside], iy[inside], rho2[inside]
+
+
+def ray_cast(grid: Grid, xyz: np.ndarray, r: np.ndarray) -> np.ndarray:
+    """Owner of each pixel seen from above (index into xyz, -1 where a ray reaches the plate).
+
+    A vertical ray at pixel centre hits sphere i at height z_i + sqrt(r_i^2 - rho^2); the owner is
+    the highest hit, so shadowed particles (and shadowed parts of particles) see nothing.
+    """
+    best_z = np.full(grid.nx * grid.ny, -np.inf)
+    owner = np.full(grid.nx * grid.ny, -1, dtype=np.int64)
+    for pi, ix, iy, rho2 in _stamp(grid, xyz, r):
+        zhit = xyz[pi, 2] + np.sqrt(np.maximum(r[pi] ** 2 - rho2, 0.0))
+        flat = ix * grid.ny + iy
+        # highest hit per pixel: sort by (pixel, z) and keep the last of each pixel
+        order = np.lexsort((zhit, flat))
+        flat_s, z_s, p_s = flat[order], zhit[order], pi[order]
+        last = np.r_[flat_s[1:] != flat_s[:-1], True]
+        f, z, p = flat_s[last], z_s[last], p_s[last]
+        better = z > best_z[f]
+        best_z[f[better]] = z[better]
+        owner[f[better]] = p[better]
+    return owner.reshape(grid.nx, grid.ny)
+
+
+def disc_union_area(grid: Grid, xyz: np.ndarray, r: np.ndarray) -> float:
+    """Area of the union of the discs (projections of the spheres on the top plane)."""
+    mask = disc_union_mask(grid, xyz, r)
+    return float(mask.sum()) * grid.h**2
+
+
+def disc_union_mask(grid: Grid, xyz: np.ndarray, r: np.ndarray) -> np.ndarray:
+    mask = np.zeros(grid.nx * grid.ny, dtype=bool)
+    if len(r):
+        for _, ix, iy, _ in _stamp(grid, xyz, r):
+            mask[ix * grid.ny + iy] = True
+    return mask.reshape(grid.nx, grid.ny)

@@ -1,0 +1,114 @@
+"""Derived per-particle physics of a (scene, bed): heat capacities, contact and plate conductances,
+what the beam sees. Pure numpy, shared by the deck writer, the stability module and the engines."""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from functools import cached_property
+
+import numpy as np
+
+from .bed import BedData
+from .geometry import Grid, ray_cast
+from .scene import Scene
+
+SIGMA_SB = 5.670374419e-8  # W/(m2 K4)
+
+
+@dataclass
+class Model:
+    scene: Scene
+    bed: BedData
+
+    @cached_property
+    def capacity(self) -> np.ndarray:
+        """C_i = m_i c_p (J/K)."""
+        return self.bed.mass * self.scene.material.specific_heat
+
+    @cached_property
+    def _contacts(self):
+        return self.bed.contacts()
+
+    @property
+    def pairs(self) -> np.ndarray:
+        return self._contacts[0]
+
+    @cached_property
+    def contact_radius_lammps(self) -> np.ndarray:
+        """a_ij = sqrt(delta R*) as LAMMPS computes it for a Hooke contact."""
+        pairs, delta = self._contacts
+        ri, rj = self.bed.radius[pairs[:, 0]], self.bed.radius[pairs[:, 1]]
+        return np.sqrt(delta * ri * rj / (ri + rj))
+
+    @cached_property
+    def k_contact(self) -> float:
+        """The conductivity given to `heat radius` so that the mean contact radius is chi R.
+
+        LAMMPS conducts H = 2 k a with a = sqrt(delta R*) from the bed's overlaps, which depend on
+        the numerical pour stiffness. We keep each contact's relative a but scale the mean to
+        chi x R (R = 2R*, the particle radius for equal spheres): k = k_s chi mean(2R*)/mean(a).
+        """
+        m = self.scene.material
+        a = self.contact_radius_lammps
+        if len(a) == 0 or m.conductivity is None:
+            return 0.0
+        pairs = self.pairs
+        ri, rj = self.bed.radius[pairs[:, 0]], self.bed.radius[pairs[:, 1]]
+        target = m.contact_radius_ratio * float(np.mean(2 * ri * rj / (ri + rj)))
+        return m.conductivity * target / float(np.mean(a))
+
+    @cached_property
+    def contact_conductance(self) -> np.ndarray:
+        """H_ij (W/K) per contact, as LAMMPS will apply it."""
+        return 2.0 * self.k_contact * self.contact_radius_lammps
+
+    @cached_property
+    def plate_contact_radius(self) -> np.ndarray:
+        """a_i = sqrt(delta_w R_i) for particles touching the plate (0 elsewhere)."""
+        return np.sqrt(self.bed.plate_overlaps() * self.bed.radius)
+
+    @cached_property
+    def k_plate(self) -> float:
+        m = self.scene.material
+        a = self.plate_contact_radius
+        on = a > 0
+        if not on.any() or m.conductivity is None:
+            return 0.0
+        ratio = m.contact_radius_ratio if m.contact_radius_ratio is not None else 1.0
+        return m.conductivity * ratio * float(np.mean(self.bed.radius[on])) / float(np.mean(a[on]))
+
+    @cached_property
+    def plate_conductance(self) -> np.ndarray:
+        return 2.0 * self.k_plate * self.plate_contact_radius
+
+    @cached_property
+    def grid(self) -> Grid:
+        return Grid.for_bed(self.scene.bed.length, self.scene.bed.width, float(self.bed.radius.min()))
+
+    @cached_property
+    def owner(self) -> np.ndarray:
+        """Which particle each top-plane pixel sees (-1: the plate)."""
+        return ray_cast(self.grid, self.bed.xyz, self.bed.radius)
+
+    @cached_property
+    def exposed_area(self) -> np.ndarray:
+        """Projected area of each particle that is visible from above (m2); sums to the bed top."""
+        o = self.owner.ravel()
+        counts = np.bincount(o[o >= 0], minlength=self.bed.n)
+        return counts * self.grid.h**2
+
+    def sum_conductance(self) -> np.ndarray:
+        """Sum over contacts of H_ij for each particle (W/K)."""
+        out = np.zeros(self.bed.n)
+        H = self.contact_conductance
+        np.add.at(out, self.pairs[:, 0], H)
+        np.add.at(out, self.pairs[:, 1], H)
+        return out
+
+    def effective_conductivity(self) -> float:
+        """Mean-field bed conductivity phi Z H/(2 pi R) from the contact network (W/(m K))."""
+        st = self.bed.info.get("stats", {})
+        if not len(self.pairs) or "packing_fraction" not in st:
+            return 0.0
+        z = 2.0 * len(self.pairs) / self.bed.n
+        return st["packing_fraction"] * z * float(np.mean(self.contact_conductance)) / (2 * math.pi * float(np.mean(self.bed.radius)))

@@ -1,0 +1,124 @@
+"""Figures of a case folder: what a person would rather look at than read."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+import pandas as pd  # noqa: E402
+
+from .analysis import Case  # noqa: E402
+
+MM = 1e3
+
+
+def _top_view(ax, case: Case, temperature: np.ndarray, vmin: float, vmax: float, title: str):
+    own = case.owner
+    img = np.full(own.shape, np.nan)
+    seen = own >= 0
+    img[seen] = temperature[own[seen]] - 273.15
+    g = case.grid
+    extent = (0, g.nx * g.h * MM, 0, g.ny * g.h * MM)
+    im = ax.imshow(img.T, origin="lower", extent=extent, cmap="inferno", vmin=vmin - 273.15, vmax=vmax - 273.15, interpolation="nearest")
+    hot = np.where(seen, temperature[np.maximum(own, 0)], np.nan) >= case.ts_sinter
+    if hot.any():
+        ax.contour(hot.T.astype(float), levels=[0.5], colors="cyan", linewidths=0.8, extent=extent, origin="lower")
+    ax.set_title(title, fontsize=9)
+    ax.set_xlabel("x (mm)")
+    ax.set_ylabel("y (mm)")
+    ax.set_aspect("equal")
+    return im
+
+
+def temperature_field(case: Case, out: Path) -> Path | None:
+    """Top view at mid-scan and at the end of the scan (like the seed paper's Fig. 9)."""
+    if not case.frames:
+        return None
+    t_scan = case.scene.laser.scan_time if case.scene.effects.laser else case.frames[-1].time
+    times = [t_scan / 2, t_scan]
+    frames = [min(case.frames, key=lambda f: abs(f.time - t)) for t in times]
+    vmin = case.scene.bed.temperature
+    vmax = max(float(f.temperature.max()) for f in frames)
+    fig, axes = plt.subplots(2, 1, figsize=(7, 5.2), constrained_layout=True)
+    path = np.asarray(case.scene.laser.path) * MM
+    for ax, f in zip(axes, frames):
+        im = _top_view(ax, case, f.temperature, vmin, max(vmax, vmin + 1), f"t = {f.time * 1e3:.2f} ms, max {f.temperature.max() - 273.15:.0f} °C (cyan: T ≥ T_s)")
+        ax.plot(path[:, 0], path[:, 1], "w--", lw=0.6)
+    fig.colorbar(im, ax=axes, label="temperature (°C)", shrink=0.8)
+    p = out / "temperature_field.png"
+    fig.savefig(p, dpi=130)
+    plt.close(fig)
+    return p
+
+
+def temperature_history(ts: pd.DataFrame, case: Case, out: Path) -> Path:
+    """Maximum and mean temperature against time (the seed paper's Fig. 10)."""
+    fig, ax = plt.subplots(figsize=(6, 3.8), constrained_layout=True)
+    t = ts["time_s"] * 1e3
+    ax.plot(t, ts["max_temperature_K"] - 273.15, label="maximum")
+    ax.plot(t, ts["mean_temperature_K"] - 273.15, label="mean")
+    ax.axhline(case.ts_sinter - 273.15, color="grey", ls=":", label="sintering temperature")
+    if case.scene.effects.laser:
+        ax.axvline(case.scene.laser.scan_time * 1e3, color="k", ls="--", lw=0.6, label="beam leaves the path")
+    ax.set_xlabel("time (ms)")
+    ax.set_ylabel("temperature (°C)")
+    ax.set_title(f"{case.scene.name}: {case.scene.laser.power:g} W, {case.scene.laser.speed:g} m/s", fontsize=9)
+    ax.legend(fontsize=8)
+    p = out / "temperature_vs_time.png"
+    fig.savefig(p, dpi=130)
+    plt.close(fig)
+    return p
+
+
+def melt_pool_history(ts: pd.DataFrame, case: Case, out: Path) -> Path:
+    """Melt-pool size against time (the seed paper's Fig. 12)."""
+    fig, ax = plt.subplots(figsize=(6, 3.8), constrained_layout=True)
+    t = ts["time_s"] * 1e3
+    ax.plot(t, ts["melt_area_m2"] * 1e6, label="melt pool (T ≥ T_s now)")
+    ax.set_xlabel("time (ms)")
+    ax.set_ylabel("projected area (mm²)")
+    ax2 = ax.twinx()
+    ax2.plot(t, ts["melt_particles"], color="C1", alpha=0.6, lw=0.8)
+    ax2.set_ylabel("particles at or above T_s", color="C1")
+    ax.set_title("melt-pool size", fontsize=9)
+    p = out / "melt_pool_vs_time.png"
+    fig.savefig(p, dpi=130)
+    plt.close(fig)
+    return p
+
+
+def fused_region(case: Case, out: Path, ax=None) -> Path | None:
+    """Fused region (reached T_s at any step) seen from above, with its boundary (Fig. 13)."""
+    own_fig = ax is None
+    if own_fig:
+        fig, ax = plt.subplots(figsize=(7, 2.8), constrained_layout=True)
+    img = case.fused_image()
+    g = case.grid
+    extent = (0, g.nx * g.h * MM, 0, g.ny * g.h * MM)
+    pk = case.particles["peak_temperature_K"].to_numpy()
+    own = case.owner
+    peak_img = np.where(own >= 0, pk[np.maximum(own, 0)], np.nan) - 273.15
+    ax.imshow(peak_img.T, origin="lower", extent=extent, cmap="magma", interpolation="nearest")
+    if img.any():
+        ax.contour(img.T.astype(float), levels=[0.5], colors="red", linewidths=1.2, extent=extent, origin="lower")
+    f = case.fused()
+    ax.set_title(f"{case.scene.laser.power:g} W, {case.scene.laser.speed:g} m/s: fused {f['particles']} particles, {f['area_m2'] * 1e6:.3f} mm² (peak T seen from above)", fontsize=8)
+    ax.set_xlabel("x (mm)")
+    ax.set_ylabel("y (mm)")
+    ax.set_aspect("equal")
+    if own_fig:
+        p = out / "fused_region.png"
+        fig.savefig(p, dpi=130)
+        plt.close(fig)
+        return p
+    return None
+
+
+def case_figures(case: Case, ts: pd.DataFrame) -> list[Path]:
+    out = case.folder / "figures"
+    out.mkdir(exist_ok=True)
+    figs = [temperature_field(case, out), temperature_history(ts, case, out), melt_pool_history(ts, case, out), fused_region(case, out)]
+    return [f for f in figs if f is not None]

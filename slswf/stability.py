@@ -1,0 +1,119 @@
+"""Time-step limits: every enabled effect states its own; `timestep = "auto"` takes the minimum
+times the safety factor; an explicit step above a limit is refused (LAMMPS checks none of this)."""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from .effects import Limit, enabled
+from .errors import SceneError, StabilityError
+from .model import SIGMA_SB, Model
+
+THERMAL = ("conduction", "plate", "convection", "radiation")
+
+
+def base_temperatures(model: Model) -> list[float]:
+    s = model.scene
+    names = s.effects.enabled
+    temps = [s.bed.temperature]
+    if "convection" in names or "radiation" in names:
+        temps.append(s.environment.chamber_temperature)
+    if "plate" in names:
+        temps.append(s.environment.plate_temperature)
+    return temps
+
+
+def adiabatic_rise_bound(model: Model) -> float:
+    """Largest single-particle rise the beam can cause with no losses: one full pass over the
+    particle's centre per straight path segment, dT = A P a_i sqrt(2/pi) / (r_l v C_i)."""
+    s = model.scene
+    if not s.effects.laser or s.laser.power == 0:
+        return 0.0
+    a_over_c = float(np.max(model.exposed_area / model.capacity))
+    per_pass = s.material.absorptivity * s.laser.power * a_over_c * math.sqrt(2 / math.pi) / (s.laser.radius * s.laser.speed)
+    return per_pass * (len(s.laser.path) - 1)
+
+
+def temperature_bounds(model: Model) -> tuple[float, float]:
+    """Numerically impossible outside [low, high]: the maximum principle below, and above, all the
+    energy the beam can deliver put into the smallest particle."""
+    s = model.scene
+    temps = base_temperatures(model)
+    energy = s.material.absorptivity * s.laser.power * s.laser.scan_time if s.effects.laser else 0.0
+    return min(temps), max(temps) + energy / float(model.capacity.min())
+
+
+def linearisation_temperature(model: Model) -> float:
+    return max(base_temperatures(model)) + adiabatic_rise_bound(model)
+
+
+@dataclass(frozen=True)
+class Timestep:
+    dt: float
+    steps_per_output: int
+    steps: int
+    limits: tuple[Limit, ...]
+    binding: Limit | None
+
+    @property
+    def output_interval(self) -> float:
+        return self.dt * self.steps_per_output
+
+
+def limits(model: Model) -> list[Limit]:
+    ctx = {"t_high": linearisation_temperature(model)}
+    effs = enabled(model.scene)
+    out: list[Limit] = []
+    for e in effs:
+        out.extend(e.limit(model, ctx))
+    thermal = [e.name for e in effs if e.name in THERMAL]
+    if len(thermal) > 1:
+        g = np.zeros(model.bed.n)
+        if "conduction" in thermal:
+            g += model.sum_conductance()
+        if "plate" in thermal:
+            g += model.plate_conductance
+        if "convection" in thermal:
+            g += model.scene.environment.convection_coefficient * model.exposed_area
+        if "radiation" in thermal:
+            g += 4 * model.scene.material.emissivity * SIGMA_SB * model.exposed_area * ctx["t_high"] ** 3
+        on = g > 0
+        if on.any():
+            out.append(Limit("+".join(thermal), float(np.min(model.capacity[on] / g[on])), "min_i m_i c_p / sum of all its conductances"))
+    return out
+
+
+def choose(model: Model) -> Timestep:
+    s = model.scene
+    lims = limits(model)
+    binding = min(lims, key=lambda l: l.dt_max) if lims else None
+    interval = s.numerics.output_interval
+    if s.numerics.timestep == "auto":
+        dt0 = s.numerics.safety_factor * binding.dt_max if binding else interval
+        n_out = max(1, math.ceil(interval / dt0 * (1 - 1e-12)))
+        dt = interval / n_out
+    else:
+        dt = float(s.numerics.timestep)
+        for lim in lims:
+            if dt > lim.dt_max * (1 + 1e-9):
+                raise StabilityError(
+                    "numerics.timestep",
+                    f"{dt:.3g} s is above the stable limit of effect '{lim.effect}': {lim.dt_max:.3g} s "
+                    f"({lim.reason}); use a smaller step or timestep = \"auto\"",
+                )
+        n_out = max(1, round(interval / dt))
+    n_seg = max(1, math.ceil(s.total_time / (n_out * dt) - 1e-9))
+    steps = n_seg * n_out
+    if steps > s.numerics.max_steps:
+        raise SceneError("numerics.max_steps", f"the run needs {steps} steps of {dt:.3g} s, above the limit {s.numerics.max_steps}; raise it or shorten the scene")
+    return Timestep(dt=dt, steps_per_output=n_out, steps=steps, limits=tuple(lims), binding=binding)
+
+
+def table(ts: Timestep) -> str:
+    rows = [f"{'effect':<40} {'dt limit (s)':>12}  reason"]
+    for l in sorted(ts.limits, key=lambda l: l.dt_max):
+        rows.append(f"{l.effect:<40} {l.dt_max:>12.4g}  {l.reason}")
+    rows.append(f"{'chosen time step':<40} {ts.dt:>12.4g}  {ts.steps} steps, output every {ts.steps_per_output}")
+    return "\n".join(rows)
