@@ -140,6 +140,7 @@ class Case:
             "laser_absorbed_J": absorbed, "convection_J": float(last["convection_J"]),
             "radiation_J": float(last["radiation_J"]), "plate_J": float(last["plate_J"]),
             "stored_J": stored, "balance_error": abs(stored - (absorbed - losses)) / scale,
+            "laser_transmitted_J": float(last.get("laser_transmitted_J", 0.0)),  # reached the plate through gaps
         }
 
     def peak(self) -> tuple[float, float]:

@@ -17,13 +17,14 @@ from .stability import Timestep, choose
 from .units import kelvin_to_celsius
 
 
-def prepare(scene: Scene, bed: bed_mod.BedData | None = None, progress: bool = False) -> tuple[Model, Timestep]:
+def prepare(scene: Scene, bed: bed_mod.BedData | None = None, progress: bool = False,
+            initial_temperature=None) -> tuple[Model, Timestep]:
     """Everything that can refuse the scene, before any file is written."""
     from .effects import enabled
 
     enabled(scene)  # unknown or unavailable effects
     bed = bed or bed_mod.build(scene, progress=progress)
-    model = Model(scene, bed)
+    model = Model(scene, bed, initial_temperature)
     return model, choose(model)
 
 

@@ -17,7 +17,7 @@ class Grid:
 
     @classmethod
     def for_bed(cls, length: float, width: float, r_min: float, max_pixels: int = 4_000_000) -> "Grid":
-        h = r_min / 5.0  # 5 pixels per radius: lit areas within ~1 % per particle, exact in sum
+        h = r_min / 10.0  # 10 pixels per radius: each lit area within ~1 %, their sum exact
         while (length / h) * (width / h) > max_pixels:
             h *= 1.25
         return cls(h=h, nx=int(np.ceil(length / h)), ny=int(np.ceil(width / h)))

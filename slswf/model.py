@@ -19,6 +19,16 @@ SIGMA_SB = 5.670374419e-8  # W/(m2 K4)
 class Model:
     scene: Scene
     bed: BedData
+    initial_temperature: np.ndarray | None = None  # per particle (K); default: the bed's preheat
+
+    @cached_property
+    def t_initial(self) -> np.ndarray:
+        if self.initial_temperature is None:
+            return np.full(self.bed.n, self.scene.bed.temperature)
+        t = np.asarray(self.initial_temperature, float)
+        if t.shape != (self.bed.n,) or not np.all(np.isfinite(t)) or t.min() <= 0:
+            raise ValueError("initial_temperature must be one finite positive value per particle")
+        return t
 
     @cached_property
     def capacity(self) -> np.ndarray:

@@ -17,7 +17,7 @@ THERMAL = ("conduction", "plate", "convection", "radiation")
 def base_temperatures(model: Model) -> list[float]:
     s = model.scene
     names = s.effects.enabled
-    temps = [s.bed.temperature]
+    temps = [float(model.t_initial.min()), float(model.t_initial.max())]
     if "convection" in names or "radiation" in names:
         temps.append(s.environment.chamber_temperature)
     if "plate" in names:

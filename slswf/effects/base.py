@@ -3,7 +3,7 @@ fragment (a template in fixes/), its limit on the time step, its terms in the en
 where LAMMPS cannot express it, a per-step hook run through `fix external`."""
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from importlib import resources
 from typing import TYPE_CHECKING, Callable
 
@@ -29,6 +29,7 @@ class StepState:
     heatflow: np.ndarray
     t_mid: float  # midpoint of the step being integrated, s
     dt: float
+    extra: dict = field(default_factory=dict)  # side rates (W) a hook reports for the record, not the balance
 
 
 # A hook returns the heat it added this step (W, summed over local particles) for the ledger.

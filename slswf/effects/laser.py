@@ -24,7 +24,7 @@ class LaserSource:
         self.path = BeamPath(s.laser)
         self.power, self.radius = s.laser.power, s.laser.radius
         self.absorptivity = s.material.absorptivity
-        self.reach = 4.0 * s.laser.radius  # flux beyond is < 1e-13 of the peak
+        self.reach = 3.5 * s.laser.radius  # flux beyond is < 3e-11 of the peak
 
     def window(self, t: float):
         bx, by = self.path.position(t)
@@ -37,10 +37,14 @@ class LaserSource:
         return self.owner[i0:i1, j0:j1], q
 
     def absorbed(self, t: float) -> np.ndarray:
+        """W absorbed by each particle; sets `transmitted`, the beam power that reaches the plate
+        through gaps in the bed (absorbed by no particle)."""
+        self.transmitted = 0.0
         if not self.path.is_on(t) or self.power == 0.0:
             return np.zeros(self.n)
         own, q = self.window(t)
         lit = own >= 0
+        self.transmitted = float(q[~lit].sum())
         return self.absorptivity * np.bincount(own[lit], weights=q[lit], minlength=self.n)
 
 
@@ -67,6 +71,7 @@ class Laser(Effect):
         def add(s: StepState) -> float:
             p = src.absorbed(s.t_mid)[s.rows]
             s.heatflow += p
+            s.extra["laser_transmitted_J"] = src.transmitted
             return float(p.sum())
 
         return add

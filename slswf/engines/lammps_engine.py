@@ -25,7 +25,8 @@ from ..model import Model
 from ..stability import Timestep, temperature_bounds
 
 ENGINE = "lammps"
-LEDGER_COLUMNS = ["time_s", "laser_absorbed_J", "convection_J", "radiation_J", "plate_J", "stored_J", "max_temperature_K", "mean_temperature_K"]
+LEDGER_COLUMNS = ["time_s", "laser_absorbed_J", "convection_J", "radiation_J", "plate_J", "stored_J", "max_temperature_K",
+                  "mean_temperature_K", "laser_transmitted_J"]
 
 
 def lammps_version() -> str:
@@ -63,8 +64,7 @@ class Monitor:
     last_step: dict[str, int] = field(default_factory=dict)
 
     def __post_init__(self):
-        t0 = self.model.scene.bed.temperature
-        self.peak = np.full(self.model.bed.n, t0)
+        self.peak = self.model.t_initial.copy()
         self.t_peak = np.zeros(self.model.bed.n)
 
     def observe(self, rows: np.ndarray, temp: np.ndarray, t: float) -> None:
@@ -124,6 +124,8 @@ class Runner:
             watt = hook(s)
             if term and self._fresh(effect.name, step):
                 self.mon.added[term] = self.mon.added.get(term, 0.0) + watt * self.ts.dt
+                for k, w in s.extra.items():
+                    self.mon.added[k] = self.mon.added.get(k, 0.0) + w * self.ts.dt
 
         return cb
 
@@ -157,6 +159,10 @@ class Runner:
             lmp = self.lmp = new_lammps(log="log.lammps")
             try:
                 lmp.commands_string(deck)
+                if model.initial_temperature is not None:  # per-particle start (tests, restarts)
+                    nlocal = lmp.extract_setting("nlocal")
+                    rows = np.asarray(lmp.numpy.extract_atom("id")[:nlocal]) - 1
+                    lmp.numpy.extract_atom("temperature")[:nlocal] = model.t_initial[rows]
                 for e in self.effects:
                     hook = e.hook(model)
                     if hook is not None:
@@ -164,7 +170,7 @@ class Runner:
                 lmp.set_fix_external_callback("monitor", self._monitor_callback())
                 n_total = lmp.get_natoms()
                 n_seg = ts.steps // ts.steps_per_output
-                bar = _bar(self.progress, model.scene.name, ts.steps * ts.dt)
+                bar = _bar(self.progress, model.scene.name, n_seg)
                 rows_ledger.append(self._ledger_row(0.0, capacity))
                 for k in range(n_seg):
                     lmp.command(f"run {ts.steps_per_output}" + (" pre no post no" if k else ""))
@@ -176,8 +182,8 @@ class Runner:
                     row = self._ledger_row(t, capacity)
                     rows_ledger.append(row)
                     if bar is not None:
-                        bar.update(ts.steps_per_output * ts.dt)
-                        bar.set_postfix(Tmax=f"{row['max_temperature_K']:.1f} K")
+                        bar.update(1)
+                        bar.set_postfix_str(f"t={t * 1e3:.2f} ms Tmax={row['max_temperature_K']:.1f} K")
                 if bar is not None:
                     bar.close()
                 # the last temperatures are seen by no further callback
@@ -209,7 +215,7 @@ class Runner:
         nlocal = lmp.extract_setting("nlocal")
         temp = lmp.numpy.extract_atom("temperature")[:nlocal]
         tag = np.asarray(lmp.numpy.extract_atom("id")[:nlocal]) - 1
-        t0 = self.model.scene.bed.temperature
+        t0 = self.model.t_initial[tag]
         added = self.mon.added
         return {
             "time_s": t,
@@ -220,6 +226,7 @@ class Runner:
             "stored_J": float(np.sum(capacity[tag] * (temp - t0))),
             "max_temperature_K": float(temp.max()),
             "mean_temperature_K": float(temp.mean()),
+            "laser_transmitted_J": added.get("laser_transmitted_J", 0.0),
         }
 
 
@@ -228,4 +235,4 @@ def _bar(progress: bool, name: str, total: float):
         return None
     from tqdm import tqdm
 
-    return tqdm(total=total, desc=name, unit="s", bar_format="{l_bar}{bar}| {n:.4f}/{total:.4f} s simulated [{elapsed}<{remaining}] {postfix}")
+    return tqdm(total=total, desc=name, unit="output", bar_format="{l_bar}{bar}| {n}/{total} outputs [{elapsed}<{remaining}] {postfix}")

@@ -1,0 +1,149 @@
+"""Command line: `slswf run | sweep | deck | check`. Units: SI everywhere; scene values may be
+given with units ("200 um", "173 degC"). Bad input exits with status 2 and one message naming
+the field; nothing is written."""
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import click
+
+from . import __version__
+from .errors import SceneError
+
+SCENE_ARG = click.argument("scene", required=False, type=click.Path(dir_okay=False))
+SET_OPT = click.option("--set", "overrides", multiple=True, metavar="KEY.PATH=VALUE",
+                       help="Override a scene field, e.g. --set laser.power=4 --set 'laser.radius=\"150 um\"'. Repeatable.")
+
+
+def _fail(e: SceneError) -> None:
+    click.echo(f"Error: {e.field}: {e.message}", err=True)
+    sys.exit(2)
+
+
+def _load(scene_path, overrides):
+    from . import scene
+
+    try:
+        return scene.load(scene_path, list(overrides))
+    except SceneError as e:
+        _fail(e)
+
+
+@click.group(context_settings={"help_option_names": ["-h", "--help"]})
+@click.version_option(__version__, prog_name="slswf")
+def main() -> None:
+    """Selective laser sintering of polymer powder with DEM on LAMMPS.
+
+    SCENE is a TOML file (see README "Scene format"); without one, the built-in seed-paper
+    Table 1 scene (PA12, 5 W, 0.5 m/s, 200 um beam, 50 um particles) is used.
+    Beds are cached in ~/.cache/slswf (or $SLSWF_CACHE).
+    """
+
+
+@main.command()
+@SCENE_ARG
+@click.option("--out", type=click.Path(file_okay=False), default=None, help="Case folder [default: runs/<scene name>].")
+@SET_OPT
+@click.option("--quiet", is_flag=True, help="No progress bars.")
+def run(scene, out, overrides, quiet):
+    """Run one case and write its case folder (summary.json, timeseries.csv, dumps, figures)."""
+    from . import case
+
+    s = _load(scene, overrides)
+    try:
+        prepared = case.prepare(s, progress=not quiet)
+    except SceneError as e:
+        _fail(e)
+    out = Path(out or Path("runs") / s.name)
+    summary = case.run(s, out, progress=not quiet, prepared=prepared)
+    if summary["status"] != "ok":
+        click.echo(f"case failed: {summary['error']}", err=True)
+        sys.exit(1)
+    f, e = summary["fused"], summary["energy"]
+    click.echo(
+        f"{out}: {summary['particles']} particles, {summary['steps']} steps of {summary['timestep_s']:.3g} s, "
+        f"wall {summary['wall_time_s']:.2f} s\n"
+        f"  peak {summary['peak_temperature_K']:.1f} K ({summary['peak_temperature_C']:.1f} C) at {summary['time_of_peak_s'] * 1e3:.2f} ms\n"
+        f"  fused {f['particles']} particles, {f['area_m2'] * 1e6:.3f} mm2 (width {f['width_m'] * 1e3:.3f} mm, depth {f['depth_m'] * 1e3:.3f} mm) at {f['taken_at_s'] * 1e3:.1f} ms\n"
+        f"  energy: absorbed {e['laser_absorbed_J'] * 1e3:.3f} mJ, balance error {e['balance_error']:.1e}"
+    )
+
+
+@main.command()
+@SCENE_ARG
+@click.option("--power", default=None, metavar="W1,W2,...", help="Laser powers in W, e.g. 2,4,5.")
+@click.option("--speed", default=None, metavar="V1,V2,...", help="Scan speeds in m/s, e.g. 0.5,1.")
+@click.option("--grid", "grids", multiple=True, metavar="KEY.PATH=V1,V2", help="Any other scene field to sweep. Repeatable.")
+@click.option("--out", type=click.Path(file_okay=False), default=None, help="Sweep folder [default: sweeps/<scene name>].")
+@click.option("--jobs", type=click.IntRange(min=1), default=None, help="Cases run at once [default: number of cores].")
+@click.option("--force", is_flag=True, help="Rerun finished cases too.")
+@click.option("--scheduler", type=click.Choice(["local"]), default="local", help="Where cases run [default: local].")
+@SET_OPT
+@click.option("--quiet", is_flag=True, help="No progress bars.")
+def sweep(scene, power, speed, grids, out, jobs, force, scheduler, overrides, quiet):
+    """Run a grid of cases (power x speed x ...) and write sweep.csv and comparison figures.
+
+    Rerunning into the same folder skips finished cases and reruns failed or missing ones.
+    Exit status 0 when every case succeeded, 1 otherwise.
+    """
+    from . import sweep as sweep_mod
+
+    try:
+        points = sweep_mod.grid(power, speed, list(grids))
+        scenes = sweep_mod.resolve(scene, list(overrides), points)
+    except SceneError as e:
+        _fail(e)
+    out = Path(out or Path("sweeps") / scenes[0].name)
+    try:
+        table = sweep_mod.run(scene, out, points, scenes, jobs=jobs, force=force, progress=not quiet)
+    except SceneError as e:
+        _fail(e)
+    cols = ["power_W", "speed_m_s", "status", "peak_temperature_C", "fused_particles", "fused_area_m2", "energy_balance_error", "wall_time_s"]
+    click.echo(table[cols].to_string(index=False))
+    click.echo(f"\n{out / 'sweep.csv'}; figures in {out / 'figures'}")
+    sys.exit(0 if (table["status"] == "ok").all() else 1)
+
+
+@main.command()
+@SCENE_ARG
+@SET_OPT
+def deck(scene, overrides):
+    """Print the heating run's LAMMPS deck for SCENE (builds or reuses the cached bed)."""
+    from . import case
+    from .deck import run_deck
+
+    s = _load(scene, overrides)
+    try:
+        model, ts = case.prepare(s)
+    except SceneError as e:
+        _fail(e)
+    click.echo(run_deck(model, ts, __version__), nl=False)
+
+
+@main.command()
+@SCENE_ARG
+@SET_OPT
+def check(scene, overrides):
+    """Validate SCENE and print the resolved scene, effects, time-step limits and an estimate of cost."""
+    from . import case, stability
+
+    s = _load(scene, overrides)
+    try:
+        model, ts = case.prepare(s)
+    except SceneError as e:
+        _fail(e)
+    st = model.bed.info.get("stats", {})
+    click.echo(s.to_toml())
+    click.echo(f"# effects enabled: {', '.join(s.effects.enabled)}")
+    click.echo(f"# bed: {model.bed.n} particles, packing {st.get('packing_fraction', float('nan')):.3f}, "
+               f"coordination {st.get('mean_coordination', float('nan')):.2f}, "
+               f"bed conductivity (mean field) {model.effective_conductivity():.3g} W/(m K)")
+    click.echo("# time-step limits")
+    click.echo("\n".join("# " + ln for ln in stability.table(ts).splitlines()))
+    per_step = 0.25e-6 * model.bed.n + 60e-6 * (1 + len(s.effects.enabled))  # measured: LAMMPS + callbacks
+    click.echo(f"# estimated cost: {model.bed.n * ts.steps:.3g} particle-steps, about {per_step * ts.steps:.2g} s wall on one core")
+
+
+if __name__ == "__main__":
+    main()

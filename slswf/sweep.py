@@ -1,0 +1,179 @@
+"""Sweeps: one case folder per grid point, run in parallel over the cores, then `sweep.csv` and
+comparison figures. Rerunning into the same folder skips finished cases (summary.json says ok and
+the resolved scene is unchanged) and reruns failed or missing ones."""
+from __future__ import annotations
+
+import itertools
+import os
+import re
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import dataclass
+from multiprocessing import get_context
+from pathlib import Path
+from typing import Any
+
+import pandas as pd
+
+from . import bed as bed_mod
+from . import scene as scene_mod
+from .casefolder import atomic_write, failed_summary, read_summary, write_json
+from .errors import SceneError
+
+SWEEP_COLUMNS = ["power_W", "speed_m_s", "status", "peak_temperature_K", "peak_temperature_C", "fused_particles",
+                 "fused_area_m2", "fused_width_m", "fused_depth_m", "energy_balance_error", "wall_time_s", "case_dir"]
+EXTRA_COLUMNS = ["fused_length_m", "fused_taken_at_s", "time_of_peak_s", "laser_absorbed_J", "particles", "timestep_s", "error"]
+
+
+@dataclass(frozen=True)
+class Point:
+    values: tuple[tuple[str, Any], ...]  # (key.path, value) in grid order
+
+    @property
+    def overrides(self) -> list[str]:
+        return [f"{k}={_toml_value(v)}" for k, v in self.values]
+
+    @property
+    def folder_name(self) -> str:
+        parts = []
+        for k, v in self.values:
+            leaf = k.split(".")[-1]
+            parts.append(f"{leaf}-{v:g}" if isinstance(v, (int, float)) else f"{leaf}-{v}")
+        name = "_".join(parts) or "base"
+        return re.sub(r"[^A-Za-z0-9_.+-]", "_", name)
+
+
+def _toml_value(v: Any) -> str:
+    return repr(v) if isinstance(v, (int, float)) else f'"{v}"'
+
+
+def parse_list(text: str, field: str) -> list[Any]:
+    import tomllib
+
+    out = []
+    for item in text.split(","):
+        item = item.strip()
+        if not item:
+            raise SceneError(field, f"empty value in list {text!r}")
+        try:
+            out.append(tomllib.loads(f"v = {item}")["v"])
+        except tomllib.TOMLDecodeError:
+            out.append(item)
+    return out
+
+
+def grid(power: str | None, speed: str | None, extra: list[str]) -> list[Point]:
+    axes: list[tuple[str, list[Any]]] = []
+    if power:
+        axes.append(("laser.power", parse_list(power, "--power")))
+    if speed:
+        axes.append(("laser.speed", parse_list(speed, "--speed")))
+    for g in extra:
+        if "=" not in g:
+            raise SceneError(g, "--grid takes key.path=v1,v2,...")
+        k, vals = g.split("=", 1)
+        axes.append((k.strip(), parse_list(vals, k.strip())))
+    keys = [k for k, _ in axes]
+    if len(set(keys)) != len(keys):
+        raise SceneError(keys[0], "the same field appears twice in the grid")
+    return [Point(tuple(zip(keys, combo))) for combo in itertools.product(*[v for _, v in axes])] or [Point(())]
+
+
+def resolve(scene_path: str | None, base_overrides: list[str], points: list[Point]) -> list[scene_mod.Scene]:
+    """Validate every grid point before anything runs: a bad value fails the whole sweep with exit 2."""
+    return [scene_mod.load(scene_path, base_overrides + p.overrides) for p in points]
+
+
+def _run_one(scene_dict: dict, bed_folder: str, out: str) -> dict:
+    from . import case
+
+    scene = scene_mod.from_dict(scene_dict)
+    bed = bed_mod.load(Path(bed_folder))
+    try:
+        return case.run(scene, Path(out), bed=bed)
+    except SceneError as e:  # e.g. a time step refused at one grid point
+        summary = failed_summary(str(e))
+        write_json(Path(out) / "summary.json", summary)
+        return summary
+
+
+def _finished(folder: Path, scene: scene_mod.Scene) -> bool:
+    s = read_summary(folder)
+    if not s or s.get("status") != "ok":
+        return False
+    try:
+        return (folder / "scene.toml").read_text() == scene.to_toml()
+    except OSError:
+        return False
+
+
+def run(scene_path: str | None, out: Path, points: list[Point], scenes: list[scene_mod.Scene], jobs: int | None = None,
+        force: bool = False, progress: bool = True) -> pd.DataFrame:
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    beds: dict[str, bed_mod.BedData] = {}
+    for s in scenes:  # each distinct bed is poured once, here, before any case runs
+        key = bed_mod.bed_key(s)
+        if key not in beds:
+            beds[key] = bed_mod.build(s, progress=progress)
+    todo = []
+    for p, s in zip(points, scenes):
+        folder = out / p.folder_name
+        if force or not _finished(folder, s):
+            todo.append((p, s, folder))
+    jobs = max(1, min(jobs or os.cpu_count() or 1, len(todo) or 1))
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=len(points), initial=len(points) - len(todo), desc="sweep", unit="case")
+    if jobs == 1:
+        for p, s, folder in todo:
+            _run_one(s.to_dict(), str(beds[bed_mod.bed_key(s)].folder), str(folder))
+            if bar:
+                bar.update(1)
+    else:
+        with ProcessPoolExecutor(max_workers=jobs, mp_context=get_context("spawn")) as pool:
+            futs = {pool.submit(_run_one, s.to_dict(), str(beds[bed_mod.bed_key(s)].folder), str(folder)): folder for p, s, folder in todo}
+            for fut in as_completed(futs):
+                try:
+                    fut.result()
+                except Exception as e:  # a crashed worker still leaves a failed record
+                    write_json(futs[fut] / "summary.json", failed_summary(f"{type(e).__name__}: {e}"))
+                if bar:
+                    bar.update(1)
+    if bar:
+        bar.close()
+    table = collect(out, points, scenes)
+    from . import sweep_report
+
+    sweep_report.figures(out, table)
+    return table
+
+
+def row(folder: Path, scene: scene_mod.Scene, point: Point) -> dict:
+    s = read_summary(folder) or failed_summary("no summary.json: the case did not finish")
+    fused = s.get("fused") or {}
+    energy = s.get("energy") or {}
+    r = {
+        "power_W": scene.laser.power, "speed_m_s": scene.laser.speed, "status": s.get("status", "failed"),
+        "peak_temperature_K": s.get("peak_temperature_K"), "peak_temperature_C": s.get("peak_temperature_C"),
+        "fused_particles": fused.get("particles"), "fused_area_m2": fused.get("area_m2"),
+        "fused_width_m": fused.get("width_m"), "fused_depth_m": fused.get("depth_m"),
+        "energy_balance_error": energy.get("balance_error"), "wall_time_s": s.get("wall_time_s"),
+        "case_dir": folder.name,
+        "fused_length_m": fused.get("length_m"), "fused_taken_at_s": fused.get("taken_at_s"),
+        "time_of_peak_s": s.get("time_of_peak_s"), "laser_absorbed_J": energy.get("laser_absorbed_J"),
+        "particles": s.get("particles"), "timestep_s": s.get("timestep_s"), "error": s.get("error"),
+    }
+    for k, v in point.values:
+        if k not in ("laser.power", "laser.speed"):
+            r[k] = v
+    return r
+
+
+def collect(out: Path, points: list[Point], scenes: list[scene_mod.Scene]) -> pd.DataFrame:
+    rows = [row(out / p.folder_name, s, p) for p, s in zip(points, scenes)]
+    grid_cols = [k for k, _ in points[0].values if k not in ("laser.power", "laser.speed")] if points else []
+    table = pd.DataFrame(rows, columns=SWEEP_COLUMNS + grid_cols + EXTRA_COLUMNS)
+    atomic_write(out / "sweep.csv", table.to_csv(index=False, float_format="%.8g"))
+    return table

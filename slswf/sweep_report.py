@@ -1,0 +1,81 @@
+"""Figures that compare the cases of a sweep at a glance (seed paper Figs. 10, 12, 13)."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+import pandas as pd  # noqa: E402
+
+from .analysis import Case  # noqa: E402
+from .report import fused_region  # noqa: E402
+
+
+def _ok_cases(out: Path, table: pd.DataFrame):
+    for _, r in table.iterrows():
+        if r["status"] == "ok":
+            yield r, Case(out / r["case_dir"]), pd.read_csv(out / r["case_dir"] / "timeseries.csv")
+
+
+def _label(r) -> str:
+    return f"{r['power_W']:g} W, {r['speed_m_s']:g} m/s"
+
+
+def figures(out: Path, table: pd.DataFrame) -> list[Path]:
+    figdir = out / "figures"
+    figdir.mkdir(exist_ok=True)
+    cases = list(_ok_cases(out, table))
+    if not cases:
+        return []
+    paths = []
+    fig1, ax1 = plt.subplots(figsize=(6.5, 4), constrained_layout=True)
+    fig2, ax2 = plt.subplots(figsize=(6.5, 4), constrained_layout=True)
+    for r, case, ts in cases:
+        ax1.plot(ts["time_s"] * 1e3, ts["max_temperature_K"] - 273.15, label=_label(r))
+        ax2.plot(ts["time_s"] * 1e3, ts["melt_area_m2"] * 1e6, label=_label(r))
+    ts_c = cases[0][1].ts_sinter - 273.15
+    ax1.axhline(ts_c, color="grey", ls=":", label="sintering temperature")
+    ax1.set(xlabel="time (ms)", ylabel="maximum temperature (°C)", title="maximum temperature (cf. seed paper Fig. 10)")
+    ax2.set(xlabel="time (ms)", ylabel="melt-pool area, T ≥ T_s now (mm²)", title="melt-pool size (cf. seed paper Fig. 12)")
+    for ax in (ax1, ax2):
+        ax.legend(fontsize=7)
+    for fig, name in ((fig1, "max_temperature_vs_time.png"), (fig2, "melt_pool_vs_time.png")):
+        p = figdir / name
+        fig.savefig(p, dpi=130)
+        plt.close(fig)
+        paths.append(p)
+
+    n = len(cases)
+    fig, axes = plt.subplots(n, 1, figsize=(7, 2.3 * n), constrained_layout=True, squeeze=False)
+    for ax, (r, case, _) in zip(axes[:, 0], cases):
+        fused_region(case, figdir, ax=ax)
+    p = figdir / "fused_regions.png"
+    fig.savefig(p, dpi=110)
+    plt.close(fig)
+    paths.append(p)
+
+    ok = table[table["status"] == "ok"]
+    powers, speeds = sorted(ok["power_W"].unique()), sorted(ok["speed_m_s"].unique())
+    if len(powers) * len(speeds) > 1:
+        fig, axes = plt.subplots(1, 2, figsize=(9, 3.6), constrained_layout=True)
+        for ax, col, label, scale in ((axes[0], "peak_temperature_C", "peak temperature (°C)", 1.0),
+                                      (axes[1], "fused_area_m2", "fused area (mm²)", 1e6)):
+            z = np.full((len(speeds), len(powers)), np.nan)
+            for _, r in ok.iterrows():
+                z[speeds.index(r["speed_m_s"]), powers.index(r["power_W"])] = r[col] * scale
+            im = ax.imshow(z, origin="lower", cmap="viridis", aspect="auto")
+            for (i, j), v in np.ndenumerate(z):
+                if np.isfinite(v):
+                    ax.text(j, i, f"{v:.3g}", ha="center", va="center", color="w", fontsize=9)
+            ax.set_xticks(range(len(powers)), [f"{p:g}" for p in powers])
+            ax.set_yticks(range(len(speeds)), [f"{s:g}" for s in speeds])
+            ax.set(xlabel="laser power (W)", ylabel="scan speed (m/s)", title=label)
+            fig.colorbar(im, ax=ax)
+        p = figdir / "power_speed_map.png"
+        fig.savefig(p, dpi=130)
+        plt.close(fig)
+        paths.append(p)
+    return paths
