@@ -83,15 +83,24 @@ def resolve(scene_path: str | None, base_overrides: list[str], points: list[Poin
     return [scene_mod.load(scene_path, base_overrides + p.overrides) for p in points]
 
 
+def check_stability(scenes: list[scene_mod.Scene], beds: dict[str, bed_mod.BedData]) -> None:
+    """Refuse an unstable explicit time step at any grid point before the first case runs."""
+    from .case import prepare
+
+    for s in scenes:
+        if s.numerics.timestep != "auto":
+            prepare(s, bed=beds[bed_mod.bed_key(s)])
+
+
 def _run_one(scene_dict: dict, bed_folder: str, out: str) -> dict:
     from . import case
 
-    scene = scene_mod.from_dict(scene_dict)
-    bed = bed_mod.load(Path(bed_folder))
     try:
+        scene = scene_mod.from_dict(scene_dict)
+        bed = bed_mod.load(Path(bed_folder))
         return case.run(scene, Path(out), bed=bed)
-    except SceneError as e:  # e.g. a time step refused at one grid point
-        summary = failed_summary(str(e))
+    except Exception as e:  # any failure is this case's record; the sweep goes on
+        summary = failed_summary(str(e) if isinstance(e, SceneError) else f"{type(e).__name__}: {e}")
         write_json(Path(out) / "summary.json", summary)
         return summary
 
@@ -115,6 +124,7 @@ def run(scene_path: str | None, out: Path, points: list[Point], scenes: list[sce
         key = bed_mod.bed_key(s)
         if key not in beds:
             beds[key] = bed_mod.build(s, progress=progress)
+    check_stability(scenes, beds)
     todo = []
     for p, s in zip(points, scenes):
         folder = out / p.folder_name

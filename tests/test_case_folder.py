@@ -1,0 +1,73 @@
+"""The case folder contract (shared/DESIGN.md): files, summary fields, timeseries columns, dumps."""
+from __future__ import annotations
+
+import json
+
+import pandas as pd
+import pytest
+
+from slswf import case
+from slswf.analysis import TIMESERIES_COLUMNS, read_dump
+
+from .conftest import make_scene
+
+SUMMARY_FIELDS = ["status", "error", "engine", "engine_version", "slswf_version", "particles", "timestep_s", "steps",
+                  "simulated_time_s", "wall_time_s", "peak_temperature_K", "peak_temperature_C", "time_of_peak_s", "fused", "energy"]
+FUSED = ["particles", "area_m2", "width_m", "depth_m", "length_m"]
+ENERGY = ["laser_absorbed_J", "convection_J", "radiation_J", "plate_J", "stored_J", "balance_error"]
+
+
+@pytest.fixture(scope="module")
+def finished(tmp_path_factory):
+    out = tmp_path_factory.mktemp("case") / "c"
+    s = make_scene(bed={"length": 1.0e-3, "width": 0.6e-3, "thickness": 0.2e-3},
+                   laser={"path": [[0.8e-3, 0.3e-3], [0.2e-3, 0.3e-3]], "radius": 100e-6}, numerics={"cooldown": 1e-3})
+    summary = case.run(s, out)
+    return s, out, summary
+
+
+def test_case_folder_has_the_contract_files(finished):
+    s, out, summary = finished
+    for name in ["scene.toml", "in.lammps", "log.lammps", "dump.lammpstrj", "timeseries.csv", "summary.json", "bed.data", "in.bed.lammps"]:
+        assert (out / name).exists(), name
+    assert {p.name for p in (out / "figures").iterdir()} >= {"temperature_field.png", "temperature_vs_time.png", "melt_pool_vs_time.png"}
+
+
+def test_summary_fields(finished):
+    s, out, summary = finished
+    on_disk = json.loads((out / "summary.json").read_text())
+    for f in SUMMARY_FIELDS:
+        assert f in on_disk, f
+    assert all(f in on_disk["fused"] for f in FUSED) and all(f in on_disk["energy"] for f in ENERGY)
+    assert on_disk["status"] == "ok" and on_disk["error"] is None and on_disk["engine"] == "lammps"
+    assert on_disk["peak_temperature_C"] == pytest.approx(on_disk["peak_temperature_K"] - 273.15)
+
+
+def test_timeseries_columns_and_consistency(finished):
+    s, out, summary = finished
+    ts = pd.read_csv(out / "timeseries.csv")
+    assert list(ts.columns) == TIMESERIES_COLUMNS
+    assert ts["time_s"].iloc[-1] == pytest.approx(summary["simulated_time_s"])
+    assert ts["laser_absorbed_J"].is_monotonic_increasing
+    # peaks are tracked every step: never below what any output row shows
+    assert summary["peak_temperature_K"] >= ts["max_temperature_K"].max() - 1e-9
+    # fused (any step) contains every particle melted at an output
+    assert summary["fused"]["particles"] >= ts["melt_particles"].max()
+
+
+def test_resolved_scene_reproduces_the_case(finished):
+    from slswf import scene
+
+    s, out, _ = finished
+    assert scene.load(out / "scene.toml") == s
+
+
+def test_dump_read_back_through_mdanalysis(finished):
+    s, out, summary = finished
+    frames = read_dump(out / "dump.lammpstrj", summary["timestep_s"])
+    assert len(frames) == len(pd.read_csv(out / "timeseries.csv"))
+    last = frames[-1]
+    parts = pd.read_csv(out / "particles.csv")
+    assert last.temperature == pytest.approx(parts["final_temperature_K"].to_numpy(), rel=1e-9)
+    header = (out / "dump.lammpstrj").read_text().splitlines()[8]
+    assert header.split()[2:] == ["id", "type", "radius", "x", "y", "z", "temperature"]  # OVITO reads radius and temperature

@@ -1,0 +1,117 @@
+"""Deck generation: golden decks of the example scenes, effect selection, validated values only."""
+from __future__ import annotations
+
+import os
+import re
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from slswf import bed as bed_mod
+from slswf import scene as scene_mod
+from slswf.deck import fmt, run_deck
+from slswf.model import Model
+from slswf.stability import choose
+
+from .conftest import effects, make_scene
+
+GOLDEN = Path(__file__).parent / "golden"
+EXAMPLES = Path(__file__).resolve().parent.parent / "examples"
+
+
+def lattice_bed(s: scene_mod.Scene) -> bed_mod.BedData:
+    """A deterministic bed (simple cubic, 1 % overlaps, bottom layer on the plate): decks then
+    depend on the scene alone, so the golden files pin generated input, not a pour."""
+    r = s.bed.particle_radius
+    d = 2 * r * 0.99
+    nx, ny, nz = int(s.bed.length / d), int(s.bed.width / d), max(1, int(s.bed.thickness / d))
+    ix, iy, iz = np.meshgrid(np.arange(nx), np.arange(ny), np.arange(nz), indexing="ij")
+    xyz = np.stack([(ix.ravel() + 0.5) * d, (iy.ravel() + 0.5) * d, r * 0.99 + iz.ravel() * d], axis=1)
+    b = bed_mod.from_arrays(xyz, np.full(len(xyz), r), s.material.density)
+    b.info = {"pour": {"kn": 0.3, "kt": 0.3 * 2 / 7, "restitution": 0.3, "friction": 0.5},
+              "stats": {"particles": b.n, "packing_fraction": 0.52}}
+    return b
+
+
+def deck_for(s):
+    m = Model(s, lattice_bed(s))
+    return run_deck(m, choose(m), version="GOLDEN")
+
+
+@pytest.mark.parametrize("example", sorted(p.name for p in EXAMPLES.glob("*.toml")))
+def test_golden_deck(example):
+    s = scene_mod.load(EXAMPLES / example, ["bed.length=0.6e-3", "bed.width=0.4e-3", "bed.thickness=0.2e-3",
+                                            "laser.path=[[0.5e-3, 0.2e-3], [0.1e-3, 0.2e-3]]"])
+    text = deck_for(s)
+    golden = GOLDEN / (example.replace(".toml", ".lmp"))
+    if os.environ.get("SLSWF_UPDATE_GOLDEN"):
+        golden.parent.mkdir(exist_ok=True)
+        golden.write_text(text)
+    assert golden.exists(), "run with SLSWF_UPDATE_GOLDEN=1 once to create the golden deck"
+    assert text == golden.read_text()
+
+
+def small(**kw):
+    return make_scene(bed={"length": 0.6e-3, "width": 0.4e-3, "thickness": 0.2e-3},
+                      laser={"path": [[0.5e-3, 0.2e-3], [0.1e-3, 0.2e-3]]}, **kw)
+
+
+def test_thermal_only_deck_has_no_integrator_no_gravity():
+    text = deck_for(small())
+    assert "nve/sphere" not in text and "integrate" not in text and "gravity" not in text
+    assert "neigh_modify    once yes" in text
+    assert "xplane" not in text and "yplane" not in text
+
+
+MARKERS = {
+    "conduction": ["heat radius", "# conduction"],
+    "laser": ["fix             laser", "# laser"],
+    "convection": ["fix             convection", "# convection"],
+    "radiation": ["fix             radiation", "# radiation"],
+    "plate": ["fix             plate", "# plate"],
+    "mechanics": ["nve/sphere", "gravity", "xplane"],
+}
+
+
+@pytest.mark.parametrize("off", list(MARKERS))
+def test_disabled_effect_leaves_no_trace(off):
+    on = [n for n in MARKERS if n != off]
+    text = deck_for(small(effects=effects(*on)))
+    for marker in MARKERS[off]:
+        if off == "conduction" and marker == "heat radius":
+            # the plate's wall also conducts with 'heat radius'; the pair style must not
+            assert not re.search(r"pair_coeff.*heat", text)
+            continue
+        if off == "plate" and marker == "fix             plate":
+            # mechanics keeps a (non-conducting) floor wall
+            assert "temperature" not in [ln for ln in text.splitlines() if ln.startswith("fix             plate")][0]
+            continue
+        assert marker not in text, (off, marker)
+    for name in on:
+        assert MARKERS[name][-1] in text
+
+
+def test_only_the_fragments_of_enabled_effects():
+    text = deck_for(small(effects=effects("laser")))
+    assert "pair_style" not in text and "wall/gran" not in text and "convection" not in text
+
+
+def test_mechanics_deck_integrates_and_rebuilds_neighbours():
+    text = deck_for(small(effects=effects("conduction", "mechanics")))
+    assert "fix             integrate all nve/sphere" in text and "fix             gravity" in text
+    assert "neigh_modify    delay 0 every 1 check yes" in text
+
+
+def test_numbers_entering_a_deck_are_finite():
+    with pytest.raises(ValueError):
+        fmt(float("nan"))
+    with pytest.raises(ValueError):
+        fmt(float("inf"))
+    assert float(fmt(0.1 + 0.2)) == 0.1 + 0.2
+
+
+def test_scene_name_never_reaches_a_command():
+    text = deck_for(small())
+    name_lines = [ln for ln in text.splitlines() if "pa12-table1" in ln]
+    assert name_lines and all(ln.startswith("#") for ln in name_lines)

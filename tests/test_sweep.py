@@ -1,0 +1,84 @@
+"""Sweeps: one folder per grid point, sweep.csv, resume, failures recorded, parallel cases."""
+from __future__ import annotations
+
+import pandas as pd
+import pytest
+from click.testing import CliRunner
+
+from slswf import sweep as sweep_mod
+from slswf.cli import main
+
+BASE = ["bed.length=0.8e-3", "bed.width=0.5e-3", "bed.thickness=0.2e-3", "laser.radius=100e-6",
+        "laser.path=[[0.7e-3, 0.25e-3], [0.1e-3, 0.25e-3]]", "numerics.cooldown=5e-4"]
+
+
+def run_sweep(out, power="2,5", speed="1", jobs=1, force=False, grids=()):
+    points = sweep_mod.grid(power, speed, list(grids))
+    scenes = sweep_mod.resolve(None, BASE, points)
+    return sweep_mod.run(None, out, points, scenes, jobs=jobs, force=force, progress=False)
+
+
+def test_sweep_table_and_trends(tmp_path):
+    table = run_sweep(tmp_path, power="2,5", speed="0.5,1")
+    assert list(table.columns[:12]) == sweep_mod.SWEEP_COLUMNS
+    assert (table["status"] == "ok").all()
+    assert len(table) == 4 and len({*table["case_dir"]}) == 4
+    on_disk = pd.read_csv(tmp_path / "sweep.csv")
+    assert list(on_disk.columns[:12]) == sweep_mod.SWEEP_COLUMNS
+    pk = table.set_index(["power_W", "speed_m_s"])["peak_temperature_K"]
+    assert pk[(5.0, 0.5)] > pk[(2.0, 0.5)] and pk[(5.0, 0.5)] > pk[(5.0, 1.0)]
+    assert (table["energy_balance_error"] < 1e-2).all()
+    figs = {p.name for p in (tmp_path / "figures").iterdir()}
+    assert figs >= {"max_temperature_vs_time.png", "melt_pool_vs_time.png", "fused_regions.png", "power_speed_map.png"}
+
+
+def test_resume_skips_finished_and_reruns_missing(tmp_path):
+    run_sweep(tmp_path)
+    a, b = sorted(p for p in tmp_path.iterdir() if p.is_dir() and p.name.startswith("power"))
+    stamp_a = (a / "summary.json").stat().st_mtime_ns
+    (b / "summary.json").unlink()  # as if killed before it finished
+    table = run_sweep(tmp_path)
+    assert (a / "summary.json").stat().st_mtime_ns == stamp_a
+    assert (b / "summary.json").exists() and (table["status"] == "ok").all()
+    run_sweep(tmp_path, force=True)
+    assert (a / "summary.json").stat().st_mtime_ns != stamp_a
+
+
+def test_failed_case_is_recorded_and_the_sweep_goes_on(tmp_path, monkeypatch):
+    from slswf import case
+
+    real = case.run
+
+    def flaky(scene, out, **kw):
+        if scene.laser.power == 2.0:
+            raise RuntimeError("injected failure")
+        return real(scene, out, **kw)
+
+    monkeypatch.setattr(case, "run", flaky)
+    table = run_sweep(tmp_path)
+    st = table.set_index("power_W")["status"]
+    assert st[2.0] == "failed" and st[5.0] == "ok"
+    assert "injected failure" in table.set_index("power_W")["error"][2.0]
+    monkeypatch.setattr(case, "run", real)
+    table = run_sweep(tmp_path)  # rerun completes only the failed one
+    assert (table["status"] == "ok").all()
+
+
+def test_general_grid_axis(tmp_path):
+    table = run_sweep(tmp_path, power="4", speed=None, grids=("environment.convection_coefficient=5,20",))
+    assert list(table["environment.convection_coefficient"]) == [5, 20]
+    assert (table["status"] == "ok").all()
+
+
+def test_unstable_step_at_one_point_refuses_the_sweep(tmp_path):
+    res = CliRunner().invoke(main, ["sweep", "--quiet", "--out", str(tmp_path / "s"), "--power", "2",
+                                    "--grid", "numerics.timestep=1e-5,1e-3", *sum((["--set", b] for b in BASE), [])])
+    assert res.exit_code == 2 and "numerics.timestep" in res.stderr
+    assert not (tmp_path / "s" / "sweep.csv").exists()
+
+
+def test_parallel_sweep_over_two_processes(tmp_path):
+    res = CliRunner().invoke(main, ["sweep", "--quiet", "--jobs", "2", "--out", str(tmp_path), "--power", "2,5",
+                                    "--speed", "1", *sum((["--set", b] for b in BASE), [])])
+    assert res.exit_code == 0, res.output + res.stderr
+    assert (pd.read_csv(tmp_path / "sweep.csv")["status"] == "ok").all()
