@@ -16,7 +16,8 @@ from . import scene as scene_mod
 from .geometry import Grid, disc_union_area, disc_union_mask, ray_cast
 from .laserpath import BeamPath
 
-TIMESERIES_COLUMNS = ["time_s", "laser_x_m", "laser_y_m", "max_temperature_K", "mean_temperature_K", "melt_particles", "melt_area_m2", "laser_absorbed_J"]
+TIMESERIES_COLUMNS = ["time_s", "laser_x_m", "laser_y_m", "max_temperature_K", "mean_temperature_K", "melt_particles", "melt_area_m2", "laser_absorbed_J",
+                      "fused_particles", "fused_area_m2"]  # the last two: reached T_s at any step up to time_s
 
 
 @dataclass
@@ -89,6 +90,7 @@ class Case:
     def timeseries(self) -> pd.DataFrame:
         path = BeamPath(self.scene.laser)
         by_time = {round(f.time / self.dt): f for f in self.frames}
+        t_fused = self.particles["time_fused_s"].to_numpy()
         rows = []
         for _, led in self.ledger.iterrows():
             t = float(led["time_s"])
@@ -104,8 +106,13 @@ class Case:
                 "time_s": t, "laser_x_m": float(bx), "laser_y_m": float(by),
                 "max_temperature_K": float(led["max_temperature_K"]), "mean_temperature_K": float(led["mean_temperature_K"]),
                 "melt_particles": n_melt, "melt_area_m2": area, "laser_absorbed_J": float(led["laser_absorbed_J"]),
+                **self._fused_by(t_fused, t),
             })
         return pd.DataFrame(rows, columns=TIMESERIES_COLUMNS)
+
+    def _fused_by(self, t_fused: np.ndarray, t: float) -> dict:
+        m = t_fused <= t + 1e-12  # NaN (never fused) compares False
+        return {"fused_particles": int(m.sum()), "fused_area_m2": disc_union_area(self.grid, self.xyz[m], self.radius[m])}
 
     def fused(self) -> dict:
         m = self.fused_mask()

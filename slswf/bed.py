@@ -23,11 +23,12 @@ from .deck import fmt
 from .geometry import Grid, ray_cast
 from .scene import Scene
 
-BED_ALGORITHM = 1  # bump when the pouring recipe changes: invalidates cached beds
+BED_ALGORITHM = 2  # bump when the pouring recipe changes: invalidates cached beds
 GRAVITY = 9.81
 POUR_RESTITUTION = 0.3  # [A] numerical pour damping; the bed is frozen before heating
 POUR_FRICTION = 0.5  # [A] PA12 powder inter-particle friction, typical 0.3-0.6
 POUR_OVERLAP = 2e-3  # [A] target static overlap / r_min at the bottom of the bed
+POUR_ROLLING_FRICTION = 0.1  # [A] rolling resistance: without it spheres roll on the plate for ever
 
 
 @dataclass
@@ -161,6 +162,7 @@ def pour_parameters(scene: Scene, radii: np.ndarray) -> dict[str, float]:
     t_contact = math.pi * math.sqrt(m_min / 2 / kn)
     return {
         "kn": kn, "kt": 2.0 / 7.0 * kn, "restitution": POUR_RESTITUTION, "friction": POUR_FRICTION,
+        "kr": 2.0 / 7.0 * kn, "rolling_friction": POUR_ROLLING_FRICTION,
         "contact_time": t_contact, "timestep": t_contact / 25.0, "skin": 0.2 * float(radii.min()),
     }
 
@@ -170,7 +172,7 @@ def pour_deck(scene: Scene, pour: dict[str, float]) -> str:
     return template.format(
         skin=fmt(pour["skin"]), kn=fmt(pour["kn"]), kt=fmt(pour["kt"]),
         restitution=fmt(pour["restitution"]), friction=fmt(pour["friction"]),
-        length=fmt(scene.bed.length), width=fmt(scene.bed.width), timestep=fmt(pour["timestep"]),
+        kr=fmt(pour["kr"]), rolling_friction=fmt(pour["rolling_friction"]), length=fmt(scene.bed.length), width=fmt(scene.bed.width), timestep=fmt(pour["timestep"]),
     )
 
 
@@ -201,7 +203,11 @@ def _pour(scene: Scene, work: Path, progress: bool) -> dict:
         while t < t_max:
             lmp.command(f"run {chunk}" + (" pre no post no" if t > 0 else ""))
             t += chunk * pour["timestep"]
-            vmax = math.sqrt(max(lmp.get_thermo("c_vmax"), 0.0))
+            v = lmp.numpy.extract_atom("v")[: lmp.extract_setting("nlocal")]
+            speed = np.sqrt((v * v).sum(axis=1))
+            vmax = float(speed.max())
+            if os.environ.get("SLSWF_DEBUG_POUR"):
+                print(t, vmax, float(np.percentile(speed, 99)), float(np.sqrt((speed**2).mean())))
             if bar is not None:
                 bar.update(chunk * pour["timestep"])
                 bar.set_postfix(vmax=f"{vmax:.2e} m/s")

@@ -78,6 +78,8 @@ def melt_pool_history(ts: pd.DataFrame, case: Case, out: Path) -> Path:
     fig, ax = plt.subplots(figsize=(6, 3.8), constrained_layout=True)
     t = ts["time_s"] * 1e3
     ax.plot(t, ts["melt_area_m2"] * 1e6, label="melt pool (T ≥ T_s now)")
+    ax.plot(t, ts["fused_area_m2"] * 1e6, "k--", lw=1, label="fused so far (T_s reached at any step)")
+    ax.legend(fontsize=8, loc="upper left")
     ax.set_xlabel("time (ms)")
     ax.set_ylabel("projected area (mm²)")
     ax2 = ax.twinx()

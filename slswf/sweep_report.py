@@ -35,11 +35,12 @@ def figures(out: Path, table: pd.DataFrame) -> list[Path]:
     fig2, ax2 = plt.subplots(figsize=(6.5, 4), constrained_layout=True)
     for r, case, ts in cases:
         ax1.plot(ts["time_s"] * 1e3, ts["max_temperature_K"] - 273.15, label=_label(r))
-        ax2.plot(ts["time_s"] * 1e3, ts["melt_area_m2"] * 1e6, label=_label(r))
+        line, = ax2.plot(ts["time_s"] * 1e3, ts["melt_area_m2"] * 1e6, label=_label(r))
+        ax2.plot(ts["time_s"] * 1e3, ts["fused_area_m2"] * 1e6, ls="--", lw=0.8, color=line.get_color())
     ts_c = cases[0][1].ts_sinter - 273.15
     ax1.axhline(ts_c, color="grey", ls=":", label="sintering temperature")
     ax1.set(xlabel="time (ms)", ylabel="maximum temperature (°C)", title="maximum temperature (cf. seed paper Fig. 10)")
-    ax2.set(xlabel="time (ms)", ylabel="melt-pool area, T ≥ T_s now (mm²)", title="melt-pool size (cf. seed paper Fig. 12)")
+    ax2.set(xlabel="time (ms)", ylabel="melt-pool area, T ≥ T_s now (mm²)", title="melt pool (solid) and fused so far (dashed) (cf. Fig. 12)")
     for ax in (ax1, ax2):
         ax.legend(fontsize=7)
     for fig, name in ((fig1, "max_temperature_vs_time.png"), (fig2, "melt_pool_vs_time.png")):

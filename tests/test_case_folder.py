@@ -53,6 +53,10 @@ def test_timeseries_columns_and_consistency(finished):
     assert summary["peak_temperature_K"] >= ts["max_temperature_K"].max() - 1e-9
     # fused (any step) contains every particle melted at an output
     assert summary["fused"]["particles"] >= ts["melt_particles"].max()
+    # fused-so-far grows monotonically and ends at the summary's fused region
+    assert ts["fused_particles"].is_monotonic_increasing and ts["fused_area_m2"].is_monotonic_increasing
+    assert ts["fused_particles"].iloc[-1] == summary["fused"]["particles"]
+    assert ts["fused_area_m2"].iloc[-1] == pytest.approx(summary["fused"]["area_m2"])
 
 
 def test_resolved_scene_reproduces_the_case(finished):

@@ -29,7 +29,7 @@ def lattice_bed(s: scene_mod.Scene) -> bed_mod.BedData:
     ix, iy, iz = np.meshgrid(np.arange(nx), np.arange(ny), np.arange(nz), indexing="ij")
     xyz = np.stack([(ix.ravel() + 0.5) * d, (iy.ravel() + 0.5) * d, r * 0.99 + iz.ravel() * d], axis=1)
     b = bed_mod.from_arrays(xyz, np.full(len(xyz), r), s.material.density)
-    b.info = {"pour": {"kn": 0.3, "kt": 0.3 * 2 / 7, "restitution": 0.3, "friction": 0.5},
+    b.info = {"pour": {"kn": 0.3, "kt": 0.3 * 2 / 7, "restitution": 0.3, "friction": 0.5, "kr": 0.3 * 2 / 7, "rolling_friction": 0.1},
               "stats": {"particles": b.n, "packing_fraction": 0.52}}
     return b
 

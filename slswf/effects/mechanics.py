@@ -17,6 +17,7 @@ def contact_law(model) -> dict[str, str]:
     return {
         "kn": fmt(kn), "kt": fmt(pour.get("kt", 2.0 / 7.0 * kn)),
         "restitution": fmt(pour.get("restitution", 0.3)), "friction": fmt(pour.get("friction", 0.5)),
+        "kr": fmt(pour.get("kr", 2.0 / 7.0 * kn)), "rolling_friction": fmt(pour.get("rolling_friction", 0.1)),
     }
 
 

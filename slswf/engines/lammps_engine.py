@@ -66,6 +66,8 @@ class Monitor:
     def __post_init__(self):
         self.peak = self.model.t_initial.copy()
         self.t_peak = np.zeros(self.model.bed.n)
+        self.t_sinter = self.model.scene.material.sintering_temperature
+        self.t_fused = np.where(self.peak >= self.t_sinter, 0.0, np.nan)  # first time at or above T_s
 
     def observe(self, rows: np.ndarray, temp: np.ndarray, t: float) -> None:
         if self.error:
@@ -92,6 +94,8 @@ class Monitor:
             r = rows[hotter]
             self.peak[r] = temp[hotter]
             self.t_peak[r] = t
+            first = np.isnan(self.t_fused[r]) & (temp[hotter] >= self.t_sinter)
+            self.t_fused[r[first]] = t
 
 
 class Runner:
@@ -206,6 +210,7 @@ class Runner:
             "id": np.arange(1, model.bed.n + 1), "x_m": xyz[:, 0], "y_m": xyz[:, 1], "z_m": xyz[:, 2],
             "radius_m": model.bed.radius, "exposed_area_m2": model.exposed_area,
             "final_temperature_K": final_t, "peak_temperature_K": self.mon.peak, "time_of_peak_s": self.mon.t_peak,
+            "time_fused_s": self.mon.t_fused,
         })
         particles.to_csv(case / "particles.csv", index=False, float_format="%.10g")
         return {"wall_time_s": wall, "steps": ts.steps, "timestep_s": ts.dt, "particles": model.bed.n}
