@@ -107,6 +107,29 @@ def sweep(scene, power, speed, grids, out, jobs, force, scheduler, overrides, qu
 
 @main.command()
 @SCENE_ARG
+@click.option("--vary", default=None, metavar="KEY.PATH=V1,V2,...",
+              help="Field and values, coarse to fine; the last is the reference [default: the time step at "
+                   "0.9, 0.5, 0.25, 0.125, 0.0625 x its stable limit].")
+@click.option("--out", type=click.Path(file_okay=False), default=None, help="Folder [default: converge/<scene name>].")
+@SET_OPT
+@click.option("--quiet", is_flag=True, help="No progress bars.")
+def converge(scene, vary, out, overrides, quiet):
+    """Refinement ladder: what accuracy costs in time (converge.csv, error_vs_cost.png)."""
+    from . import converge as conv
+
+    s = _load(scene, overrides)
+    try:
+        key, values = conv.ladder(scene, list(overrides), vary)
+        out = Path(out or Path("converge") / s.name)
+        table = conv.run(scene, list(overrides), key, values, out, progress=not quiet)
+    except SceneError as e:
+        _fail(e)
+    click.echo(table.to_string(index=False))
+    click.echo(f"\n{out / 'converge.csv'}; {out / 'error_vs_cost.png'}")
+
+
+@main.command()
+@SCENE_ARG
 @SET_OPT
 def deck(scene, overrides):
     """Print the heating run's LAMMPS deck for SCENE (builds or reuses the cached bed)."""

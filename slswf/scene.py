@@ -243,7 +243,7 @@ def _format_validation_error(err: ValidationError) -> SceneError:
     if e["type"] == "extra_forbidden":
         known = _known_fields(e["loc"][:-1])
         msg = "unknown field" + (f" (known: {', '.join(known)})" if known else "")
-    elif "input" in e and e["type"] != "missing":
+    elif "input" in e and e["type"] != "missing" and not isinstance(e["input"], (dict, list)):
         msg += f" (got {e['input']!r})"
     return SceneError(loc or "scene", msg)
 

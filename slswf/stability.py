@@ -96,7 +96,7 @@ def choose(model: Model) -> Timestep:
         dt = interval / n_out
     else:
         dt = float(s.numerics.timestep)
-        for lim in lims:
+        for lim in sorted(lims, key=lambda l: l.dt_max):  # name the tightest limit exceeded
             if dt > lim.dt_max * (1 + 1e-9):
                 raise StabilityError(
                     "numerics.timestep",

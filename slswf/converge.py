@@ -1,0 +1,86 @@
+"""Accuracy against cost: a refinement ladder over one numeric scene field.
+
+Each rung is a full case; errors are taken against the finest rung (the last value given, or the
+smallest time step of the default ladder). Writes `converge.csv` and `error_vs_cost.png`."""
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import pandas as pd
+
+from . import case
+from . import scene as scene_mod
+from .casefolder import atomic_write
+from .errors import SceneError
+from .sweep import parse_list
+
+COLUMNS = ["value", "wall_time_s", "steps", "particles", "peak_temperature_K", "fused_area_m2", "error_peak", "error_fused"]
+DEFAULT_FRACTIONS = (0.9, 0.5, 0.25, 0.125, 0.0625)  # of the smallest stable limit, coarse to fine
+
+
+def ladder(scene_path, overrides: list[str], vary: str | None) -> tuple[str, list]:
+    if vary is None:
+        s = scene_mod.load(scene_path, overrides)
+        _, ts = case.prepare(s)
+        lim = ts.binding.dt_max if ts.binding else s.numerics.output_interval
+        return "numerics.timestep", [f * lim for f in DEFAULT_FRACTIONS]
+    if "=" not in vary:
+        raise SceneError("--vary", "takes key.path=v1,v2,... (coarse to fine; the last is the reference)")
+    key, vals = vary.split("=", 1)
+    values = parse_list(vals, key.strip())
+    if len(values) < 2 or not all(isinstance(v, (int, float)) for v in values):
+        raise SceneError(key.strip(), "needs at least two numbers")
+    return key.strip(), values
+
+
+def run(scene_path, overrides: list[str], key: str, values: list, out: Path, progress: bool = True) -> pd.DataFrame:
+    scenes = [scene_mod.load(scene_path, overrides + [f"{key}={v!r}"]) for v in values]
+    prepared = [case.prepare(s, progress=progress) for s in scenes]  # refuses an unstable rung before any run
+    out = Path(out)
+    rows = []
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=len(values), desc=f"converge {key}", unit="rung")
+    for k, (v, s, prep) in enumerate(zip(values, scenes, prepared)):
+        summ = case.run(s, out / f"rung-{k}", prepared=prep)
+        if summ["status"] != "ok":
+            raise RuntimeError(f"rung {k} ({key} = {v}) failed: {summ['error']}")
+        rows.append({"value": v, "wall_time_s": summ["wall_time_s"], "steps": summ["steps"], "particles": summ["particles"],
+                     "peak_temperature_K": summ["peak_temperature_K"], "fused_area_m2": summ["fused"]["area_m2"]})
+        if bar:
+            bar.update(1)
+    if bar:
+        bar.close()
+    table = pd.DataFrame(rows)
+    ref = table.iloc[-1]
+    base = scenes[0].bed.temperature
+    table["error_peak"] = (table["peak_temperature_K"] - ref["peak_temperature_K"]).abs() / max(ref["peak_temperature_K"] - base, 1e-300)
+    table["error_fused"] = (table["fused_area_m2"] - ref["fused_area_m2"]).abs() / max(ref["fused_area_m2"], 1e-300)
+    table = table[COLUMNS]
+    atomic_write(out / "converge.csv", table.to_csv(index=False, float_format="%.8g"))
+    figure(table, key, out)
+    return table
+
+
+def figure(table: pd.DataFrame, key: str, out: Path) -> Path:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6, 4), constrained_layout=True)
+    coarse = table.iloc[:-1]
+    for col, label in (("error_peak", "peak temperature rise"), ("error_fused", "fused area")):
+        y = coarse[col].clip(lower=1e-6)
+        ax.loglog(coarse["wall_time_s"], y, "o-", label=label)
+        for _, r in coarse.iterrows():
+            ax.annotate(f"{r['value']:.3g}", (r["wall_time_s"], max(r[col], 1e-6)), fontsize=7, xytext=(3, 3), textcoords="offset points")
+    ax.set(xlabel="wall time (s)", ylabel="relative error vs finest rung", title=f"accuracy against cost: {key} (labels: value)")
+    ax.legend(fontsize=8)
+    p = out / "error_vs_cost.png"
+    fig.savefig(p, dpi=130)
+    plt.close(fig)
+    return p
