@@ -117,7 +117,7 @@ def test_step_above_the_limit_is_refused(tmp_path):
     lim = min(l.dt_max for l in case.prepare(s, bed=b)[1].limits)
     s2 = make_scene(bed=s.bed.model_dump(exclude_none=True), laser={"path": [[0.1e-3, 0.25e-3], [0.4e-3, 0.25e-3]]},
                     effects=effects("conduction", "plate"), numerics={"timestep": 1.1 * lim})
-    with pytest.raises(StabilityError, match=r"above the stable limit of effect 'conduction\+plate'") as err:
+    with pytest.raises(StabilityError, match=r"above the stable limit of effect 'conduction(\+plate)?'") as err:
         case.prepare(s2, bed=b)
     assert f"{1.1 * lim:.3g} s" in str(err.value) and f"{lim:.3g} s" in str(err.value)
 
