@@ -33,8 +33,10 @@ class LaserSource:
         j0, j1 = max(0, int((by - self.reach) / self.h)), min(ny, int(math.ceil((by + self.reach) / self.h)))
         dx = (np.arange(i0, i1) + 0.5) * self.h - bx
         dy = (np.arange(j0, j1) + 0.5) * self.h - by
-        q = gaussian_flux(dx[:, None] ** 2 + dy[None, :] ** 2, self.power, self.radius) * self.h**2
-        return self.owner[i0:i1, j0:j1], q
+        # the Gaussian is separable: two short exp() rows, one outer product
+        gx = gaussian_flux(dx**2, self.power, self.radius) * self.h**2
+        gy = np.exp(-2.0 * dy**2 / self.radius**2)
+        return self.owner[i0:i1, j0:j1], np.outer(gx, gy)
 
     def absorbed(self, t: float) -> np.ndarray:
         """W absorbed by each particle; sets `transmitted`, the beam power that reaches the plate

@@ -1,0 +1,47 @@
+"""Helpers shared by the benchmark scripts."""
+from __future__ import annotations
+
+import math
+import sys
+from pathlib import Path
+
+import numpy as np
+
+OUT = Path(__file__).resolve().parent / "out"
+
+
+def run_with_step(scene, dt: float, out: Path, bed=None) -> dict:
+    """Run a case at an explicit step, bypassing the stability refusal (to measure what an unsafe
+    step costs in accuracy). Never do this outside a benchmark."""
+    from slswf import case
+    from slswf.stability import Timestep
+
+    model, ts = case.prepare(scene.model_copy(update={"numerics": scene.numerics.model_copy(update={"timestep": "auto"})}), bed=bed)
+    n_out = max(1, round(scene.numerics.output_interval / dt))
+    steps = n_out * math.ceil(scene.total_time / (n_out * dt) - 1e-9)
+    forced = Timestep(dt=dt, steps_per_output=n_out, steps=steps, limits=ts.limits, binding=ts.binding)
+    return case.run(scene, out, prepared=(model, forced))
+
+
+def lattice_bed(n_target: int, r: float = 50e-6, layers: int = 5, density: float = 1000.0, folder: Path | None = None):
+    """A square-lattice bed of about n_target spheres, `layers` deep, 1 % overlaps, on the plate."""
+    from slswf import bed as bed_mod
+
+    d = 2 * r * 0.99
+    side = max(2, int(round(math.sqrt(n_target / layers))))
+    ix, iy, iz = np.meshgrid(np.arange(side), np.arange(side), np.arange(layers), indexing="ij")
+    xyz = np.stack([(ix.ravel() + 0.5) * d, (iy.ravel() + 0.5) * d, r * 0.99 + iz.ravel() * d], axis=1)
+    b = bed_mod.from_arrays(xyz, np.full(len(xyz), r), density, folder=folder)
+    b.info = {"pour": {"kn": 0.3, "kt": 0.3 * 2 / 7, "restitution": 0.3, "friction": 0.5, "kr": 0.3 * 2 / 7, "rolling_friction": 0.1},
+              "stats": {"particles": b.n, "packing_fraction": math.pi / 6}}
+    return b, side * d
+
+
+def table(rows: list[dict], cols: list[str]) -> str:
+    import pandas as pd
+
+    return pd.DataFrame(rows)[cols].to_string(index=False)
+
+
+def echo(*a):
+    print(*a, flush=True, file=sys.stdout)

@@ -1,0 +1,34 @@
+"""Accuracy against cost: the refinement ladder."""
+from __future__ import annotations
+
+import pandas as pd
+from click.testing import CliRunner
+
+from slswf.cli import main
+from slswf.converge import COLUMNS
+
+SMALL = ["--set", "bed.length=0.8e-3", "--set", "bed.width=0.5e-3", "--set", "bed.thickness=0.2e-3",
+         "--set", "laser.radius=100e-6", "--set", "laser.path=[[0.7e-3, 0.25e-3], [0.1e-3, 0.25e-3]]",
+         "--set", "numerics.cooldown=3e-4", "--set", "laser.speed=1.0"]
+
+
+def test_default_ladder_refines_the_time_step(tmp_path):
+    res = CliRunner().invoke(main, ["converge", "--quiet", "--out", str(tmp_path), *SMALL])
+    assert res.exit_code == 0, res.output + res.stderr
+    t = pd.read_csv(tmp_path / "converge.csv")
+    assert list(t.columns) == COLUMNS
+    assert t["value"].is_monotonic_decreasing and len(t) == 5
+    assert t["steps"].is_monotonic_increasing
+    assert t["error_peak"].iloc[-1] == 0 and t["error_fused"].iloc[-1] == 0
+    assert t["error_peak"].iloc[0] >= t["error_peak"].iloc[-2]  # coarsest no better than the next-finest
+    assert (tmp_path / "error_vs_cost.png").stat().st_size > 10_000
+
+
+def test_ladder_over_any_field_and_bad_ladders(tmp_path):
+    res = CliRunner().invoke(main, ["converge", "--quiet", "--out", str(tmp_path), "--vary", "numerics.output_interval=2e-4,1e-4", *SMALL])
+    assert res.exit_code == 0, res.output + res.stderr
+    assert list(pd.read_csv(tmp_path / "converge.csv")["value"]) == [2e-4, 1e-4]
+    res = CliRunner().invoke(main, ["converge", "--quiet", "--out", str(tmp_path / "x"), "--vary", "numerics.timestep=1e-3,1e-5", *SMALL])
+    assert res.exit_code == 2 and "numerics.timestep" in res.stderr
+    res = CliRunner().invoke(main, ["converge", "--quiet", "--vary", "laser.power=3", *SMALL])
+    assert res.exit_code == 2 and "at least two" in res.stderr
