@@ -35,7 +35,7 @@ def run(scene: Scene, out: Path, bed: bed_mod.BedData | None = None, progress: b
     from .engines.lammps_engine import ENGINE, Runner, lammps_version
 
     model, ts = prepared or prepare(scene, bed, progress)
-    out = Path(out)
+    out = Path(out).resolve()
     out.mkdir(parents=True, exist_ok=True)
     (out / SUMMARY).unlink(missing_ok=True)  # a rerun never leaves an old "ok" beside new files
     for stale in ("timeseries.csv", "ledger.csv", "particles.csv", "dump.lammpstrj", "run.json"):

@@ -44,9 +44,19 @@ def effects_block(model: "Model") -> str:
     return "\n".join(parts) + ("\n" if parts else "")
 
 
+def ledger_terms(model: "Model") -> list[str]:
+    """Energy-ledger terms of the enabled effects, in deck order (per-atom property d_<term>)."""
+    from .effects import enabled
+
+    return [e.ledger_term for e in enabled(model.scene) if e.ledger_term]
+
+
 def run_deck(model: "Model", ts: "Timestep", version: str = "") -> str:
     """The heating run's deck for (scene, bed) with the chosen time step."""
     s = model.scene
+    terms = ledger_terms(model)
+    props = "".join(f" d_{t}" for t in terms)
+    columns = " ".join(f"c_track[{i + 2}]" for i in range(1 + len(terms)))  # stored, then each term
     frozen = not s.effects.mechanics
     dump = ""
     if s.output.dumps:
@@ -61,5 +71,5 @@ def run_deck(model: "Model", ts: "Timestep", version: str = "") -> str:
         t_initial=fmt(s.bed.temperature), cp=fmt(s.material.specific_heat),
         skin=fmt(0.2 * float(model.bed.radius.min())),
         neigh_modify="once yes" if frozen else "delay 0 every 1 check yes",
-        effects_block=effects_block(model), dump=dump,
+        effects_block=effects_block(model), dump=dump, ledger_properties=props, ledger_columns=columns,
     )

@@ -32,8 +32,9 @@ class StepState:
     extra: dict = field(default_factory=dict)  # side rates (W) a hook reports for the record, not the balance
 
 
-# A hook returns the heat it added this step (W, summed over local particles) for the ledger.
-Hook = Callable[[StepState], float]
+# A hook returns the heat rate (W) of each local particle this step; the engine adds it to the
+# particles' heat flow (for `hook`) and to the effect's term of the energy ledger.
+Hook = Callable[[StepState], np.ndarray]
 
 
 def fragment(name: str, **values: str) -> str:
@@ -62,7 +63,7 @@ class Effect:
         return ""
 
     def hook(self, model: "Model") -> Hook | None:
-        """Per-step Python hook (fix external); None when LAMMPS does it all."""
+        """Per-step heat this effect adds through `fix external`; None when LAMMPS does it all."""
         return None
 
     def ledger_rate(self, model: "Model") -> Hook | None:

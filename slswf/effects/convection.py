@@ -29,9 +29,7 @@ class Convection(Effect):
         g = self.conductance(model)
         ta = model.scene.environment.chamber_temperature
 
-        def add(s: StepState) -> float:
-            q = g[s.rows] * (ta - s.temperature)
-            s.heatflow += q
-            return float(q.sum())
+        def rate(s: StepState) -> np.ndarray:
+            return g[s.rows] * (ta - s.temperature)
 
-        return add
+        return rate

@@ -70,10 +70,9 @@ class Laser(Effect):
     def hook(self, model):
         src = LaserSource(model)
 
-        def add(s: StepState) -> float:
+        def rate(s: StepState) -> np.ndarray:
             p = src.absorbed(s.t_mid)[s.rows]
-            s.heatflow += p
             s.extra["laser_transmitted_J"] = src.transmitted
-            return float(p.sum())
+            return p
 
-        return add
+        return rate

@@ -30,7 +30,7 @@ class Plate(Effect):
         g = model.plate_conductance
         tw = model.scene.environment.plate_temperature
 
-        def rate(s: StepState) -> float:
-            return float(np.sum(g[s.rows] * (tw - s.temperature)))
+        def rate(s: StepState) -> np.ndarray:
+            return g[s.rows] * (tw - s.temperature)
 
         return rate

@@ -31,9 +31,7 @@ class Radiation(Effect):
         c = self.coefficient(model)
         ta4 = model.scene.environment.chamber_temperature ** 4
 
-        def add(s: StepState) -> float:
-            q = c[s.rows] * (ta4 - s.temperature**4)
-            s.heatflow += q
-            return float(q.sum())
+        def rate(s: StepState) -> np.ndarray:
+            return c[s.rows] * (ta4 - s.temperature**4)
 
-        return add
+        return rate

@@ -1,24 +1,25 @@
-"""Engine `lammps`: runs a case in-process through the `lammps` Python module.
+"""Engine `lammps`: runs a case in-process through the `lammps` Python module, on one MPI rank
+or on several (launched with mpiexec/srun; every rank runs this same code).
 
 The deck is run in segments of the output interval. Effects LAMMPS cannot express with
 per-particle data (laser exposure, convection and radiation over each particle's visible area)
-and the monitor (peak temperature of every particle at every step, guards) run as `fix external`
-callbacks; their heat enters LAMMPS' heat-flow array before `fix heat/flow` integrates it.
+and the monitor (peak temperature of every particle at every step, guards, the energy ledger)
+run as `fix external` callbacks on each rank's own atoms; their heat enters LAMMPS' heat-flow
+array before `fix heat/flow` integrates it. Bookkeeping lives in per-atom properties, so LAMMPS
+reduces it over ranks and carries it with atoms that move.
 """
 from __future__ import annotations
 
-import math
 import os
 import time
 from contextlib import contextmanager
-from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 
 from .. import __version__
-from ..deck import run_deck
+from ..deck import ledger_terms, run_deck
 from ..effects import StepState, enabled
 from ..errors import RunError
 from ..model import Model
@@ -27,6 +28,8 @@ from ..stability import Timestep, temperature_bounds
 ENGINE = "lammps"
 LEDGER_COLUMNS = ["time_s", "laser_absorbed_J", "convection_J", "radiation_J", "plate_J", "stored_J", "max_temperature_K",
                   "mean_temperature_K", "laser_transmitted_J"]
+LOSSES = ("convection_J", "radiation_J", "plate_J")  # reported as heat leaving the particles
+BAD_NONFINITE, BAD_LOW, BAD_HIGH = 1.0, 2.0, 3.0
 
 
 def lammps_version() -> str:
@@ -39,6 +42,17 @@ def lammps_version() -> str:
         lmp.close()
 
 
+def mpi_rank() -> int:
+    """This process's rank from the launcher's environment (0 when not under MPI)."""
+    for var in ("PMI_RANK", "OMPI_COMM_WORLD_RANK", "SLURM_PROCID", "PMIX_RANK"):
+        if var in os.environ:
+            try:
+                return int(os.environ[var])
+            except ValueError:
+                pass
+    return 0
+
+
 @contextmanager
 def working_directory(path: Path):
     old = os.getcwd()
@@ -49,62 +63,18 @@ def working_directory(path: Path):
         os.chdir(old)
 
 
-@dataclass
-class Monitor:
-    """Per-step bookkeeping shared by the callbacks of one run."""
-
-    model: Model
-    ts: Timestep
-    low: float
-    high: float
-    peak: np.ndarray = field(init=False)
-    t_peak: np.ndarray = field(init=False)
-    added: dict[str, float] = field(default_factory=dict)  # cumulative J per ledger term (heat into particles)
-    error: str | None = None
-    last_step: dict[str, int] = field(default_factory=dict)
-
-    def __post_init__(self):
-        self.peak = self.model.t_initial.copy()
-        self.t_peak = np.zeros(self.model.bed.n)
-        self.t_sinter = self.model.scene.material.sintering_temperature
-        self.t_fused = np.where(self.peak >= self.t_sinter, 0.0, np.nan)  # first time at or above T_s
-
-    def observe(self, rows: np.ndarray, temp: np.ndarray, t: float) -> None:
-        if self.error:
-            return
-        bad = ~np.isfinite(temp)
-        if bad.any():
-            i = int(rows[np.argmax(bad)])
-            self.error = f"temperature of particle {i + 1} is {temp[bad][0]} at t = {t:.6g} s: the run diverged (time step {self.ts.dt:.3g} s)"
-            return
-        lo, hi = float(temp.min()), float(temp.max())
-        tol = 1e-6 * max(1.0, abs(self.high))
-        if lo < self.low - tol:
-            i = int(rows[np.argmin(temp)])
-            self.error = (f"temperature of particle {i + 1} fell to {lo:.6g} K at t = {t:.6g} s, below the coldest "
-                          f"boundary {self.low:.6g} K: numerically impossible (maximum principle); reduce the time step")
-            return
-        if hi > self.high + tol:
-            i = int(rows[np.argmax(temp)])
-            self.error = (f"temperature of particle {i + 1} rose to {hi:.6g} K at t = {t:.6g} s, above {self.high:.6g} K, "
-                          f"what all the absorbed energy could make of the smallest particle: numerically impossible")
-            return
-        hotter = temp > self.peak[rows]
-        if hotter.any():
-            r = rows[hotter]
-            self.peak[r] = temp[hotter]
-            self.t_peak[r] = t
-            first = np.isnan(self.t_fused[r]) & (temp[hotter] >= self.t_sinter)
-            self.t_fused[r[first]] = t
-
-
 class Runner:
     def __init__(self, model: Model, ts: Timestep, progress: bool = False):
         self.model, self.ts, self.progress = model, ts, progress
-        low, high = temperature_bounds(model)
-        self.mon = Monitor(model, ts, low, high)
+        self.low, self.high = temperature_bounds(model)
+        self.t_sinter = model.scene.material.sintering_temperature
         self.effects = enabled(model.scene)
+        self.terms = ledger_terms(model)
+        self.last_step: dict[str, int] = {}
+        self.side: dict[str, float] = {}  # global side records (same on every rank), J
         self.lmp = None
+
+    # -- per-step callbacks -------------------------------------------------------------------
 
     def _state(self, step: int, nlocal: int, tag) -> StepState:
         lmp = self.lmp
@@ -115,75 +85,98 @@ class Runner:
 
     def _fresh(self, key: str, step: int) -> bool:
         """A callback also fires during each segment's setup (no integration follows): count a step once."""
-        if step <= self.mon.last_step.get(key, 0):
+        if step <= self.last_step.get(key, 0):
             return False
-        self.mon.last_step[key] = step
+        self.last_step[key] = step
         return True
 
-    def _make_hook_callback(self, effect, hook):
-        term = effect.ledger_term
+    def _prop(self, name: str, nlocal: int) -> np.ndarray:
+        return self.lmp.numpy.extract_atom(name)[:nlocal]
+
+    def _hook_callback(self, effect, hook):
+        prop = f"d_{effect.ledger_term}"
 
         def cb(caller, step, nlocal, tag, x, f):
             s = self._state(step, nlocal, tag)
-            watt = hook(s)
-            if term and self._fresh(effect.name, step):
-                self.mon.added[term] = self.mon.added.get(term, 0.0) + watt * self.ts.dt
+            q = hook(s)
+            s.heatflow += q
+            if self._fresh(effect.name, step):
+                self._prop(prop, nlocal)[:] += q * self.ts.dt
                 for k, w in s.extra.items():
-                    self.mon.added[k] = self.mon.added.get(k, 0.0) + w * self.ts.dt
+                    self.side[k] = self.side.get(k, 0.0) + w * self.ts.dt
 
         return cb
 
     def _monitor_callback(self):
-        rates = [(e.ledger_term, e.ledger_rate(self.model)) for e in self.effects]
-        rates = [(t, r) for t, r in rates if r is not None]
+        rates = [(f"d_{e.ledger_term}", e.ledger_rate(self.model)) for e in self.effects]
+        rates = [(p, r) for p, r in rates if r is not None]
+        tol = 1e-6 * max(1.0, abs(self.high))
 
         def cb(caller, step, nlocal, tag, x, f):
             if not self._fresh("monitor", step):
                 return
             s = self._state(step, nlocal, tag)
-            # temperatures now are those at the start of this step, time (step - 1) dt
-            self.mon.observe(s.rows, s.temperature, (step - 1) * self.ts.dt)
-            for term, rate in rates:
-                self.mon.added[term] = self.mon.added.get(term, 0.0) + rate(s) * self.ts.dt
-            if self.mon.error:
-                self.lmp.set_internal_variable("slswf_halt", 1.0)
+            self._observe(s.temperature, nlocal, (step - 1) * self.ts.dt, tol)  # T now: start of this step
+            for prop, rate in rates:
+                self._prop(prop, nlocal)[:] += rate(s) * self.ts.dt
 
         return cb
 
+    def _observe(self, temp: np.ndarray, nlocal: int, t: float, tol: float) -> None:
+        bad = self._prop("d_bad", nlocal)
+        bad[~np.isfinite(temp)] = BAD_NONFINITE
+        with np.errstate(invalid="ignore"):
+            bad[temp < self.low - tol] = BAD_LOW
+            bad[temp > self.high + tol] = BAD_HIGH
+        peak, t_peak, t_fused = (self._prop(n, nlocal) for n in ("d_tpeak", "d_tpeak_time", "d_tfused"))
+        with np.errstate(invalid="ignore"):
+            hotter = temp > peak
+        if hotter.any():
+            peak[hotter] = temp[hotter]
+            t_peak[hotter] = t
+            first = hotter & (t_fused < 0) & (temp >= self.t_sinter)
+            t_fused[first] = t
+
+    # -- the run ---------------------------------------------------------------------------------
+
     def run(self, case: Path) -> dict:
+        """Run on every rank; rank 0 writes ledger.csv and particles.csv. Returns run info."""
         from .._mpi import new_lammps
 
         model, ts = self.model, self.ts
+        case = Path(case).resolve()  # we chdir into it
         deck = run_deck(model, ts, __version__)
-        (case / "in.lammps").write_text(deck)
-        capacity = model.capacity
         rows_ledger: list[dict] = []
         t_wall = time.perf_counter()
         with working_directory(case):
             lmp = self.lmp = new_lammps(log="log.lammps")
             try:
+                rank, ranks = lmp.extract_setting("world_rank"), lmp.extract_setting("world_size")
+                if rank == 0:
+                    (case / "in.lammps").write_text(deck)
                 lmp.commands_string(deck)
-                if model.initial_temperature is not None:  # per-particle start (tests, restarts)
-                    nlocal = lmp.extract_setting("nlocal")
-                    rows = np.asarray(lmp.numpy.extract_atom("id")[:nlocal]) - 1
-                    lmp.numpy.extract_atom("temperature")[:nlocal] = model.t_initial[rows]
+                self._initialise()
                 for e in self.effects:
                     hook = e.hook(model)
                     if hook is not None:
-                        lmp.set_fix_external_callback(e.name, self._make_hook_callback(e, hook))
+                        lmp.set_fix_external_callback(e.name, self._hook_callback(e, hook))
                 lmp.set_fix_external_callback("monitor", self._monitor_callback())
                 n_total = lmp.get_natoms()
                 n_seg = ts.steps // ts.steps_per_output
-                bar = _bar(self.progress, model.scene.name, n_seg)
-                rows_ledger.append(self._ledger_row(0.0, capacity))
+                bar = _bar(self.progress and rank == 0, model.scene.name, n_seg)
+                t0 = model.t_initial
+                rows_ledger.append({**dict.fromkeys(LEDGER_COLUMNS, 0.0), "max_temperature_K": float(t0.max()),
+                                    "mean_temperature_K": float(t0.mean())})
                 for k in range(n_seg):
-                    lmp.command(f"run {ts.steps_per_output}" + (" pre no post no" if k else ""))
-                    if self.mon.error:
-                        raise RunError(self.mon.error)
+                    try:
+                        lmp.command(f"run {ts.steps_per_output}" + (" pre no post no" if k else ""))
+                    except Exception as e:  # LAMMPS errors: lost atoms, bad input it found itself
+                        raise RunError(f"LAMMPS stopped: {str(e).splitlines()[0]}") from None
+                    self._check(ts.steps_per_output * (k + 1) if lmp.extract_compute("bad", 0, 0) > 0 else None)
                     if lmp.get_natoms() != n_total:
-                        raise RunError(f"lost atoms: {n_total - lmp.get_natoms()} of {n_total} left the box at t = {(k + 1) * ts.steps_per_output * ts.dt:.6g} s")
+                        raise RunError(f"lost atoms: {n_total - lmp.get_natoms()} of {n_total} left the box")
                     t = (k + 1) * ts.steps_per_output * ts.dt
-                    row = self._ledger_row(t, capacity)
+                    row = self._ledger_row(t)
                     rows_ledger.append(row)
                     if bar is not None:
                         bar.update(1)
@@ -192,50 +185,82 @@ class Runner:
                     bar.close()
                 # the last temperatures are seen by no further callback
                 nlocal = lmp.extract_setting("nlocal")
-                tag = lmp.numpy.extract_atom("id")[:nlocal]
-                s = self._state(ts.steps + 1, nlocal, tag)
-                self.mon.observe(s.rows, s.temperature, ts.steps * ts.dt)
-                if self.mon.error:
-                    raise RunError(self.mon.error)
-                xyz = np.empty((model.bed.n, 3))
-                xyz[s.rows] = lmp.numpy.extract_atom("x")[:nlocal]
-                final_t = np.empty(model.bed.n)
-                final_t[s.rows] = s.temperature
+                self._observe(self._prop("temperature", nlocal), nlocal, ts.steps * ts.dt, 1e-6 * max(1.0, abs(self.high)))
+                self._check(ts.steps if lmp.extract_compute("bad", 0, 0) > 0 else None)
+                per_atom = {name: self._gather(name) for name in ("temperature", "d_tpeak", "d_tpeak_time", "d_tfused")}
+                xyz = np.ctypeslib.as_array(lmp.gather_atoms("x", 1, 3)).reshape(-1, 3).copy()
             finally:
                 lmp.close()
                 self.lmp = None
         wall = time.perf_counter() - t_wall
-        pd.DataFrame(rows_ledger, columns=LEDGER_COLUMNS).to_csv(case / "ledger.csv", index=False)
-        particles = pd.DataFrame({
-            "id": np.arange(1, model.bed.n + 1), "x_m": xyz[:, 0], "y_m": xyz[:, 1], "z_m": xyz[:, 2],
-            "radius_m": model.bed.radius, "exposed_area_m2": model.exposed_area,
-            "final_temperature_K": final_t, "peak_temperature_K": self.mon.peak, "time_of_peak_s": self.mon.t_peak,
-            "time_fused_s": self.mon.t_fused,
-        })
-        particles.to_csv(case / "particles.csv", index=False, float_format="%.10g")
-        return {"wall_time_s": wall, "steps": ts.steps, "timestep_s": ts.dt, "particles": model.bed.n}
+        if rank == 0:
+            pd.DataFrame(rows_ledger, columns=LEDGER_COLUMNS).to_csv(case / "ledger.csv", index=False)
+            t_fused = per_atom["d_tfused"]
+            pd.DataFrame({
+                "id": np.arange(1, model.bed.n + 1), "x_m": xyz[:, 0], "y_m": xyz[:, 1], "z_m": xyz[:, 2],
+                "radius_m": model.bed.radius, "exposed_area_m2": model.exposed_area,
+                "final_temperature_K": per_atom["temperature"], "peak_temperature_K": per_atom["d_tpeak"],
+                "time_of_peak_s": per_atom["d_tpeak_time"], "time_fused_s": np.where(t_fused < 0, np.nan, t_fused),
+            }).to_csv(case / "particles.csv", index=False, float_format="%.10g")
+        return {"wall_time_s": wall, "steps": ts.steps, "timestep_s": ts.dt, "particles": model.bed.n,
+                "ranks": ranks, "rank": rank}
 
-    def _ledger_row(self, t: float, capacity: np.ndarray) -> dict:
-        lmp = self.lmp
+    def _initialise(self) -> None:
+        """Per-particle start values on this rank's atoms (the deck set the uniform preheat)."""
+        lmp, model = self.lmp, self.model
         nlocal = lmp.extract_setting("nlocal")
-        temp = lmp.numpy.extract_atom("temperature")[:nlocal]
-        tag = np.asarray(lmp.numpy.extract_atom("id")[:nlocal]) - 1
-        t0 = self.model.t_initial[tag]
-        added = self.mon.added
-        return {
-            "time_s": t,
-            "laser_absorbed_J": added.get("laser_absorbed_J", 0.0),
-            "convection_J": -added.get("convection_J", 0.0),
-            "radiation_J": -added.get("radiation_J", 0.0),
-            "plate_J": -added.get("plate_J", 0.0),
-            "stored_J": float(np.sum(capacity[tag] * (temp - t0))),
-            "max_temperature_K": float(temp.max()),
-            "mean_temperature_K": float(temp.mean()),
-            "laser_transmitted_J": added.get("laser_transmitted_J", 0.0),
-        }
+        rows = np.asarray(lmp.numpy.extract_atom("id")[:nlocal]) - 1
+        t0 = model.t_initial[rows]
+        self._prop("temperature", nlocal)[:] = t0
+        self._prop("d_tpeak", nlocal)[:] = t0
+        self._prop("d_tfused", nlocal)[:] = np.where(t0 >= self.t_sinter, 0.0, -1.0)
+
+    def _gather(self, name: str) -> np.ndarray:
+        """A per-atom quantity over all ranks, ordered by atom id (collective)."""
+        lmp = self.lmp
+        if name.startswith("d_"):
+            return np.ctypeslib.as_array(lmp.gather(name, 1, 1)).copy()
+        return np.ctypeslib.as_array(lmp.gather_atoms(name, 1, 1)).copy()
+
+    def _check(self, step: int | None) -> None:
+        """Raise the guard's error (collective: every rank gathers the flags)."""
+        if step is None:
+            return
+        bad, temp = self._gather("d_bad"), self._gather("temperature")
+        i = int(np.flatnonzero(bad > 0)[0])
+        t = step * self.ts.dt
+        code = bad[i]
+        if code == BAD_NONFINITE:
+            msg = f"temperature of particle {i + 1} is {temp[i]} near t = {t:.6g} s: the run diverged (time step {self.ts.dt:.3g} s)"
+        elif code == BAD_LOW:
+            msg = (f"temperature of particle {i + 1} fell to {temp[i]:.6g} K near t = {t:.6g} s, below the coldest "
+                   f"boundary {self.low:.6g} K: numerically impossible (maximum principle); reduce the time step")
+        else:
+            msg = (f"temperature of particle {i + 1} rose to {temp[i]:.6g} K near t = {t:.6g} s, above {self.high:.6g} K, "
+                   f"what all the absorbed energy could make of the smallest particle: numerically impossible")
+        raise RunError(msg)
+
+    def _ledger_row(self, t: float) -> dict:
+        """Cumulative energies now, summed over all ranks by LAMMPS (collective)."""
+        lmp, model = self.lmp, self.model
+        nlocal = lmp.extract_setting("nlocal")
+        rows = np.asarray(lmp.numpy.extract_atom("id")[:nlocal]) - 1
+        temp = self._prop("temperature", nlocal)
+        self._prop("d_stored", nlocal)[:] = model.capacity[rows] * (temp - model.t_initial[rows])
+        n = 1 + len(self.terms)  # compute reduce gives a scalar for one input, a vector for more
+        sums = [lmp.extract_compute("ledger", 0, 0)] if n == 1 else [lmp.extract_compute("ledger", 0, 1)[i] for i in range(n)]
+        row = dict.fromkeys(LEDGER_COLUMNS, 0.0)
+        row["time_s"] = t
+        row["stored_J"] = sums[0]
+        for term, value in zip(self.terms, sums[1:]):
+            row[term] = -value if term in LOSSES else value
+        row["max_temperature_K"] = lmp.extract_compute("Tmax", 0, 0)
+        row["mean_temperature_K"] = lmp.extract_compute("Tmean", 0, 0)
+        row["laser_transmitted_J"] = self.side.get("laser_transmitted_J", 0.0)
+        return row
 
 
-def _bar(progress: bool, name: str, total: float):
+def _bar(progress: bool, name: str, total: int):
     if not progress:
         return None
     from tqdm import tqdm
