@@ -52,3 +52,31 @@ def mpiexec_path() -> Path | None:
         if p.exists():
             return p
     return None
+
+
+_MPICH_COMM_WORLD = 0x44000000  # MPI_COMM_WORLD in the MPICH ABI (the mpich wheel)
+
+
+def world_size() -> int:
+    import os
+
+    for var in ("PMI_SIZE", "OMPI_COMM_WORLD_SIZE", "SLURM_NTASKS"):
+        if var in os.environ:
+            try:
+                return int(os.environ[var])
+            except ValueError:
+                pass
+    return 1
+
+
+def barrier() -> None:
+    """MPI_Barrier on MPI_COMM_WORLD when running on several ranks: the other ranks must not exit
+    (the launcher would then kill rank 0) while rank 0 still analyses and writes the case."""
+    if world_size() <= 1:
+        return
+    ensure_mpi_loaded()
+    lib = ctypes.CDLL("libmpi.so.12", mode=ctypes.RTLD_GLOBAL)
+    initialized = ctypes.c_int(0)
+    lib.MPI_Initialized(ctypes.byref(initialized))
+    if initialized.value:
+        lib.MPI_Barrier(ctypes.c_int(_MPICH_COMM_WORLD))

@@ -303,6 +303,8 @@ def load(folder: Path) -> BedData:
 def copy_into(bed: BedData, dest: Path) -> None:
     """Put the bed's files in a case folder so that the case runs from its own folder."""
     assert bed.folder is not None
+    if Path(bed.folder).resolve() == Path(dest).resolve():
+        return
     for name in ("bed.data", "bed.json", "in.bed.lammps", "log.bed.lammps"):
         src = bed.folder / name
         if src.exists():

@@ -31,35 +31,52 @@ def prepare(scene: Scene, bed: bed_mod.BedData | None = None, progress: bool = F
 def run(scene: Scene, out: Path, bed: bed_mod.BedData | None = None, progress: bool = False,
         prepared: tuple[Model, Timestep] | None = None) -> dict:
     """Run a case into `out` and return its summary. Bad input raises SceneError before `out` exists
-    or is touched; a failed run leaves a summary with status "failed"."""
-    from .engines.lammps_engine import ENGINE, Runner, lammps_version
+    or is touched; a failed run leaves a summary with status "failed". Under MPI every rank calls
+    this; rank 0 alone writes files."""
+    from ._mpi import barrier
+    from .engines.lammps_engine import ENGINE, Runner, mpi_rank
 
     model, ts = prepared or prepare(scene, bed, progress)
     out = Path(out).resolve()
     out.mkdir(parents=True, exist_ok=True)
-    (out / SUMMARY).unlink(missing_ok=True)  # a rerun never leaves an old "ok" beside new files
-    for stale in ("timeseries.csv", "ledger.csv", "particles.csv", "dump.lammpstrj", "run.json"):
-        (out / stale).unlink(missing_ok=True)
-    shutil.rmtree(out / "figures", ignore_errors=True)
-    atomic_write(out / "scene.toml", scene.to_toml())
-    if model.bed.folder is not None:
-        bed_mod.copy_into(model.bed, out)
-    version = lammps_version()
-    base = {"engine": ENGINE, "engine_version": version, "particles": model.bed.n, "timestep_s": ts.dt, "steps": ts.steps}
+    root = mpi_rank() == 0
+    if root:
+        (out / SUMMARY).unlink(missing_ok=True)  # a rerun never leaves an old "ok" beside new files
+        for stale in ("timeseries.csv", "ledger.csv", "particles.csv", "dump.lammpstrj", "run.json", "traceback.txt"):
+            (out / stale).unlink(missing_ok=True)
+        shutil.rmtree(out / "figures", ignore_errors=True)
+        atomic_write(out / "scene.toml", scene.to_toml())
+        if model.bed.folder is not None:
+            bed_mod.copy_into(model.bed, out)
+    base = {"engine": ENGINE, "engine_version": _lammps_package_version(), "particles": model.bed.n, "timestep_s": ts.dt, "steps": ts.steps}
     try:
         info = Runner(model, ts, progress=progress).run(out)
-        write_json(out / "run.json", {**info, "engine": ENGINE, "engine_version": version,
+        if not root:
+            barrier()  # wait while rank 0 analyses
+            return {"status": "worker", "rank": info["rank"]}
+        write_json(out / "run.json", {**info, "engine": ENGINE, "engine_version": info["engine_version"],
                                        "limits": [l.__dict__ for l in ts.limits]})
-        summary = summarise(out, info, version, model, ts)
+        summary = summarise(out, info, info["engine_version"], model, ts)
     except (RunError, Exception) as e:  # a failed case is recorded, never half-reported
+        if not root:
+            barrier()
+            return {"status": "worker", "error": str(e)}
         msg = str(e) if isinstance(e, RunError) else f"{type(e).__name__}: {e}"
         if not isinstance(e, RunError):
             (out / "traceback.txt").write_text(traceback.format_exc())
-        summary = failed_summary(msg, **base, slswf_version=__version__)
-        summary.pop("slswf_version", None)
-        summary["slswf_version"] = __version__
+        summary = failed_summary(msg, **base)
     write_json(out / SUMMARY, summary)
+    barrier()
     return summary
+
+
+def _lammps_package_version() -> str:
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return f"lammps {version('lammps')}"
+    except PackageNotFoundError:
+        return "lammps"
 
 
 def summarise(out: Path, info: dict, version: str, model: Model, ts: Timestep) -> dict:
@@ -73,7 +90,7 @@ def summarise(out: Path, info: dict, version: str, model: Model, ts: Timestep) -
     scene = model.scene
     summary = {
         "status": "ok", "error": None, "engine": ENGINE, "engine_version": version, "slswf_version": __version__,
-        "particles": info["particles"], "timestep_s": ts.dt, "steps": ts.steps,
+        "particles": info["particles"], "ranks": info.get("ranks", 1), "timestep_s": ts.dt, "steps": ts.steps,
         "simulated_time_s": ts.steps * ts.dt, "wall_time_s": info["wall_time_s"],
         "peak_temperature_K": peak, "peak_temperature_C": kelvin_to_celsius(peak), "time_of_peak_s": t_peak,
         "fused": case.fused(), "energy": case.energy(),

@@ -32,16 +32,6 @@ LOSSES = ("convection_J", "radiation_J", "plate_J")  # reported as heat leaving 
 BAD_NONFINITE, BAD_LOW, BAD_HIGH = 1.0, 2.0, 3.0
 
 
-def lammps_version() -> str:
-    from .._mpi import new_lammps
-
-    lmp = new_lammps()
-    try:
-        return str(lmp.version())
-    finally:
-        lmp.close()
-
-
 def mpi_rank() -> int:
     """This process's rank from the launcher's environment (0 when not under MPI)."""
     for var in ("PMI_RANK", "OMPI_COMM_WORLD_RANK", "SLURM_PROCID", "PMIX_RANK"):
@@ -152,6 +142,7 @@ class Runner:
             lmp = self.lmp = new_lammps(log="log.lammps")
             try:
                 rank, ranks = lmp.extract_setting("world_rank"), lmp.extract_setting("world_size")
+                version = str(lmp.version())
                 if rank == 0:
                     (case / "in.lammps").write_text(deck)
                 lmp.commands_string(deck)
@@ -203,7 +194,7 @@ class Runner:
                 "time_of_peak_s": per_atom["d_tpeak_time"], "time_fused_s": np.where(t_fused < 0, np.nan, t_fused),
             }).to_csv(case / "particles.csv", index=False, float_format="%.10g")
         return {"wall_time_s": wall, "steps": ts.steps, "timestep_s": ts.dt, "particles": model.bed.n,
-                "ranks": ranks, "rank": rank}
+                "ranks": ranks, "rank": rank, "engine_version": version}
 
     def _initialise(self) -> None:
         """Per-particle start values on this rank's atoms (the deck set the uniform preheat)."""

@@ -1,0 +1,1 @@
+"""HPC batch execution: self-contained batch folders, Slurm job arrays, MPI ranks."""

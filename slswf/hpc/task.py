@@ -1,0 +1,47 @@
+"""Run one prepared case folder: `python -m slswf.hpc.task CASE_DIR` or, in a job array,
+`python -m slswf.hpc.task --batch BATCH_DIR --index N`. Needs only the installed package: the
+case folder holds the resolved scene and the bed. Under mpiexec/srun every rank runs this."""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+
+def case_dir(batch: Path, index: int) -> Path:
+    manifest = json.loads((batch / "manifest.json").read_text())
+    cases = {c["index"]: c for c in manifest["cases"]}
+    if index not in cases:
+        raise SystemExit(f"index {index} is not in {batch / 'manifest.json'}")
+    return batch / cases[index]["folder"]
+
+
+def run_case(folder: Path) -> dict:
+    from .. import bed as bed_mod
+    from .. import case
+    from .. import scene as scene_mod
+
+    s = scene_mod.load(folder / "scene.toml")
+    bed = bed_mod.load(folder)
+    return case.run(s, folder, bed=bed)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m slswf.hpc.task")
+    ap.add_argument("case", nargs="?", type=Path)
+    ap.add_argument("--batch", type=Path)
+    ap.add_argument("--index", type=int)
+    a = ap.parse_args(argv)
+    folder = case_dir(a.batch, a.index) if a.batch is not None else a.case
+    if folder is None:
+        ap.error("give CASE_DIR or --batch and --index")
+    summary = run_case(Path(folder))
+    if summary.get("status") == "worker":
+        return 0
+    print(f"{folder}: {summary['status']}" + (f": {summary['error']}" if summary.get("error") else ""))
+    return 0 if summary["status"] == "ok" else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
