@@ -78,14 +78,21 @@ def run(scene, out, overrides, quiet):
 @click.option("--out", type=click.Path(file_okay=False), default=None, help="Sweep folder [default: sweeps/<scene name>].")
 @click.option("--jobs", type=click.IntRange(min=1), default=None, help="Cases run at once [default: number of cores].")
 @click.option("--force", is_flag=True, help="Rerun finished cases too.")
-@click.option("--scheduler", type=click.Choice(["local"]), default="local", help="Where cases run [default: local].")
+@click.option("--scheduler", type=click.Choice(["local", "slurm"]), default="local",
+              help="local: a process pool here [default]; slurm: write a batch folder with a job-array script and submit it.")
+@click.option("--partition", default=None, help="Slurm partition [default: the cluster's default].")
+@click.option("--time", "time_limit", default="01:00:00", show_default=True, help="Slurm time limit per case.")
+@click.option("--account", default=None, help="Slurm account.")
+@click.option("--ranks", type=click.IntRange(min=1), default=1, show_default=True, help="MPI ranks per case (Slurm).")
+@click.option("--dry-run", is_flag=True, help="Slurm: write the batch folder, do not submit.")
 @SET_OPT
 @click.option("--quiet", is_flag=True, help="No progress bars.")
-def sweep(scene, power, speed, grids, out, jobs, force, scheduler, overrides, quiet):
+def sweep(scene, power, speed, grids, out, jobs, force, scheduler, partition, time_limit, account, ranks, dry_run, overrides, quiet):
     """Run a grid of cases (power x speed x ...) and write sweep.csv and comparison figures.
 
     Rerunning into the same folder skips finished cases and reruns failed or missing ones.
-    Exit status 0 when every case succeeded, 1 otherwise.
+    Exit status 0 when every case succeeded, 1 otherwise. With --scheduler slurm: prints the
+    job id; follow with `slswf status DIR`, `slswf collect DIR`, `slswf resubmit DIR`.
     """
     from . import sweep as sweep_mod
 
@@ -94,6 +101,19 @@ def sweep(scene, power, speed, grids, out, jobs, force, scheduler, overrides, qu
         scenes = sweep_mod.resolve(scene, list(overrides), points)
     except SceneError as e:
         _fail(e)
+    if scheduler == "slurm":
+        from .hpc import slurm
+
+        out = Path(out or Path("batches") / scenes[0].name)
+        try:
+            opts = slurm.SlurmOptions(partition, time_limit, account, ranks).validate()
+            batch = slurm.write_batch(scene, list(overrides), points, scenes, out, opts, progress=not quiet)
+        except SceneError as e:
+            _fail(e)
+        click.echo(f"batch folder {batch}: {len(points)} cases; script {batch / 'submit.sh'}")
+        if not dry_run:
+            click.echo(f"submitted job {slurm.submit(batch)}")
+        return
     out = Path(out or Path("sweeps") / scenes[0].name)
     try:
         table = sweep_mod.run(scene, out, points, scenes, jobs=jobs, force=force, progress=not quiet)
@@ -126,6 +146,54 @@ def converge(scene, vary, out, overrides, quiet):
         _fail(e)
     click.echo(table.to_string(index=False))
     click.echo(f"\n{out / 'converge.csv'}; {out / 'error_vs_cost.png'}")
+
+
+def _batch(path):
+    from .hpc import slurm
+
+    try:
+        slurm.load_manifest(Path(path))
+    except SceneError as e:
+        _fail(e)
+    return slurm
+
+
+@main.command()
+@click.argument("batch_dir", type=click.Path(file_okay=False))
+def status(batch_dir):
+    """Per-case state of a Slurm batch: ok, failed, PENDING, RUNNING or missing. Exit 0 when all ok."""
+    slurm = _batch(batch_dir)
+    rows = slurm.status(Path(batch_dir))
+    for r in rows:
+        click.echo(f"{r['index']:>4}  {r['state']:<9} {r['job']:<12} {r['case']}" + (f"  ({r['error']})" if r["error"] else ""))
+    counts = {}
+    for r in rows:
+        counts[r["state"]] = counts.get(r["state"], 0) + 1
+    click.echo("  ".join(f"{k}: {v}" for k, v in sorted(counts.items())))
+    sys.exit(0 if all(r["state"] == "ok" for r in rows) else 1)
+
+
+@main.command()
+@click.argument("batch_dir", type=click.Path(file_okay=False))
+def collect(batch_dir):
+    """sweep.csv and comparison figures of a Slurm batch, as a local sweep writes them."""
+    slurm = _batch(batch_dir)
+    table = slurm.collect(Path(batch_dir))
+    click.echo(table[["power_W", "speed_m_s", "status", "peak_temperature_C", "fused_particles", "fused_area_m2"]].to_string(index=False))
+    click.echo(f"\n{Path(batch_dir) / 'sweep.csv'}")
+    sys.exit(0 if (table["status"] == "ok").all() else 1)
+
+
+@main.command()
+@click.argument("batch_dir", type=click.Path(file_okay=False))
+def resubmit(batch_dir):
+    """Submit the failed or missing cases of a Slurm batch again, as a new array over just those."""
+    slurm = _batch(batch_dir)
+    job, indices = slurm.resubmit(Path(batch_dir))
+    if job is None:
+        click.echo("nothing to resubmit: every case is ok, pending or running")
+    else:
+        click.echo(f"submitted job {job} for cases {','.join(map(str, indices))}")
 
 
 @main.command()

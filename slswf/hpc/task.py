@@ -18,12 +18,21 @@ def case_dir(batch: Path, index: int) -> Path:
 
 
 def run_case(folder: Path) -> dict:
+    """Run the case; anything that stops it before the engine starts is recorded as failed too."""
     from .. import bed as bed_mod
     from .. import case
     from .. import scene as scene_mod
+    from ..casefolder import failed_summary, write_json
+    from ..engines.lammps_engine import mpi_rank
 
-    s = scene_mod.load(folder / "scene.toml")
-    bed = bed_mod.load(folder)
+    try:
+        s = scene_mod.load(folder / "scene.toml")
+        bed = bed_mod.load(folder)
+    except Exception as e:
+        summary = failed_summary(f"cannot load the case folder: {type(e).__name__}: {e}")
+        if mpi_rank() == 0:
+            write_json(folder / "summary.json", summary)
+        return summary
     return case.run(s, folder, bed=bed)
 
 

@@ -1,0 +1,235 @@
+"""Slurm executor: a self-contained batch folder (one case folder per grid point, a manifest, one
+job-array script a person can read and submit by hand), submission, status, collection and
+resubmission of failed or missing cases. Scheduler commands sit behind `Scheduler`, which tests
+replace."""
+from __future__ import annotations
+
+import json
+import re
+import shlex
+import subprocess
+import sys
+from dataclasses import dataclass
+from datetime import datetime, timezone
+from pathlib import Path
+from typing import Callable
+
+from .. import bed as bed_mod
+from .. import case as case_mod
+from .. import scene as scene_mod
+from .. import sweep as sweep_mod
+from .._mpi import mpiexec_path
+from ..casefolder import atomic_write, read_summary, write_json
+from ..errors import SceneError
+
+MANIFEST = "manifest.json"
+_NAME = re.compile(r"^[A-Za-z0-9_.-]{1,64}$")
+_TIME = re.compile(r"^(\d+-)?\d{1,3}(:\d{2}){0,2}$")  # minutes, MM:SS, HH:MM:SS, D-HH[:MM[:SS]]
+
+
+@dataclass(frozen=True)
+class SlurmOptions:
+    partition: str | None = None
+    time: str = "01:00:00"
+    account: str | None = None
+    ranks: int = 1
+
+    def validate(self) -> "SlurmOptions":
+        for field, value in (("--partition", self.partition), ("--account", self.account)):
+            if value is not None and not _NAME.match(value):
+                raise SceneError(field, f"{value!r} is not a Slurm name (letters, digits, _ . -)")
+        if not _TIME.match(self.time):
+            raise SceneError("--time", f"{self.time!r} is not a Slurm time (e.g. 30, 01:00:00, 1-00:00:00)")
+        if self.ranks < 1:
+            raise SceneError("--ranks", "must be at least 1")
+        return self
+
+
+Runner = Callable[..., subprocess.CompletedProcess]
+
+
+class Scheduler:
+    """The two Slurm commands slswf uses; `run` is replaceable (tests pass a fake)."""
+
+    def __init__(self, run: Runner = subprocess.run):
+        self._run = run
+
+    def sbatch(self, script: Path, cwd: Path) -> str:
+        res = self._run(["sbatch", "--parsable", script.name], cwd=str(cwd), capture_output=True, text=True)
+        if res.returncode != 0:
+            raise RuntimeError(f"sbatch failed: {res.stderr.strip() or res.stdout.strip()}")
+        return parse_sbatch(res.stdout)
+
+    def states(self, job_ids: list[str]) -> dict[str, str]:
+        """{'<job>_<index>': STATE} for array tasks the scheduler still knows as pending or running."""
+        if not job_ids:
+            return {}
+        res = self._run(["squeue", "-h", "-r", "-j", ",".join(job_ids), "-o", "%i|%T"], capture_output=True, text=True)
+        if res.returncode != 0:  # finished jobs drop out of squeue; an unknown id is not an error for us
+            return {}
+        return parse_squeue(res.stdout)
+
+
+def parse_sbatch(out: str) -> str:
+    """`sbatch --parsable` prints 'JOBID' or 'JOBID;CLUSTER'."""
+    first = out.strip().splitlines()[-1] if out.strip() else ""
+    job = first.split(";")[0]
+    if not job.isdigit():
+        raise RuntimeError(f"cannot read a job id from sbatch output {out!r}")
+    return job
+
+
+def parse_squeue(out: str) -> dict[str, str]:
+    states = {}
+    for line in out.splitlines():
+        if "|" not in line:
+            continue
+        jid, state = line.strip().split("|", 1)
+        states[jid.strip()] = state.strip()
+    return states
+
+
+def array_spec(indices: list[int]) -> str:
+    """'0-5' for a full range, else '1,4,7'."""
+    idx = sorted(indices)
+    if idx == list(range(idx[0], idx[-1] + 1)) and len(idx) > 1:
+        return f"{idx[0]}-{idx[-1]}"
+    return ",".join(str(i) for i in idx)
+
+
+def batch_script(batch: Path, name: str, indices: list[int], opts: SlurmOptions, python: str | None = None) -> str:
+    """The job-array script. One array task runs one case folder of the batch."""
+    python = python or sys.executable
+    q = shlex.quote
+    lines = [
+        "#!/bin/bash",
+        f"#SBATCH --job-name=slswf-{name}",
+        f"#SBATCH --array={array_spec(indices)}",
+        "#SBATCH --output=logs/%A_%a.out",
+        f"#SBATCH --ntasks={opts.ranks}",
+        "#SBATCH --cpus-per-task=1",
+        f"#SBATCH --time={opts.time}",
+    ]
+    if opts.partition:
+        lines.append(f"#SBATCH --partition={opts.partition}")
+    if opts.account:
+        lines.append(f"#SBATCH --account={opts.account}")
+    launcher = f"{q(str(mpiexec_path() or 'mpiexec'))} -n {opts.ranks} " if opts.ranks > 1 else ""
+    lines += [
+        "#",
+        "# slswf batch: array task N runs the case folder listed at index N in manifest.json; each",
+        "# case folder holds its resolved scene, deck and bed. Submit by hand with:",
+        f"#   cd {q(str(batch))} && sbatch {Path('submit.sh')}",
+        "set -euo pipefail",
+        f"cd {q(str(batch))}",
+        f"exec {launcher}{q(python)} -m slswf.hpc.task --batch {q(str(batch))} --index \"$SLURM_ARRAY_TASK_ID\"",
+        "",
+    ]
+    return "\n".join(lines)
+
+
+def write_batch(scene_path, overrides: list[str], points: list[sweep_mod.Point], scenes: list[scene_mod.Scene], out: Path,
+                opts: SlurmOptions, progress: bool = False) -> Path:
+    """Prepare every case folder (scene, bed, deck), the manifest and submit.sh. Validates all first."""
+    from ..deck import run_deck
+    from .. import __version__
+
+    opts.validate()
+    beds: dict[str, bed_mod.BedData] = {}
+    prepared = []
+    for s in scenes:
+        key = bed_mod.bed_key(s)
+        if key not in beds:
+            beds[key] = bed_mod.build(s, progress=progress)
+        prepared.append(case_mod.prepare(s, bed=beds[key]))  # refuses an unstable step before writing
+    out = Path(out).resolve()
+    (out / "logs").mkdir(parents=True, exist_ok=True)
+    cases = []
+    for i, (p, s, (model, ts)) in enumerate(zip(points, scenes, prepared)):
+        folder = out / p.folder_name
+        folder.mkdir(exist_ok=True)
+        atomic_write(folder / "scene.toml", s.to_toml())
+        bed_mod.copy_into(model.bed, folder)
+        atomic_write(folder / "in.lammps", run_deck(model, ts, __version__))
+        cases.append({"index": i, "folder": p.folder_name, "values": dict(p.values)})
+    manifest = {
+        "slswf_batch": 1, "name": scenes[0].name, "created": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+        "scene": str(scene_path) if scene_path else "built-in", "overrides": overrides,
+        "slurm": opts.__dict__, "cases": cases, "jobs": [],
+    }
+    write_json(out / MANIFEST, manifest)
+    atomic_write(out / "submit.sh", batch_script(out, scenes[0].name, [c["index"] for c in cases], opts))
+    return out
+
+
+def load_manifest(batch: Path) -> dict:
+    path = Path(batch) / MANIFEST
+    try:
+        return json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError):
+        raise SceneError("DIR", f"{batch} is not an slswf batch folder (no readable {MANIFEST})") from None
+
+
+def submit(batch: Path, script: str = "submit.sh", indices: list[int] | None = None, scheduler: Scheduler | None = None) -> str:
+    batch = Path(batch).resolve()
+    scheduler = scheduler or Scheduler()
+    manifest = load_manifest(batch)
+    job = scheduler.sbatch(batch / script, batch)
+    manifest["jobs"].append({"job_id": job, "script": script,
+                             "indices": indices if indices is not None else [c["index"] for c in manifest["cases"]]})
+    write_json(batch / MANIFEST, manifest)
+    return job
+
+
+def status(batch: Path, scheduler: Scheduler | None = None) -> list[dict]:
+    """Per case: ok / failed (from its summary.json), PENDING / RUNNING (from the scheduler), or missing."""
+    batch = Path(batch).resolve()
+    scheduler = scheduler or Scheduler()
+    manifest = load_manifest(batch)
+    live = scheduler.states([j["job_id"] for j in manifest["jobs"]])
+    latest: dict[int, str] = {}
+    for j in manifest["jobs"]:
+        for i in j["indices"]:
+            latest[i] = j["job_id"]
+    rows = []
+    for c in manifest["cases"]:
+        job = latest.get(c["index"])
+        task = f"{job}_{c['index']}" if job else None
+        s = read_summary(batch / c["folder"])
+        if task and task in live:
+            state = live[task]
+        elif s and s.get("status") in ("ok", "failed"):
+            state = s["status"]
+        else:
+            state = "missing"
+        rows.append({"index": c["index"], "case": c["folder"], "state": state, "job": task or "-",
+                     "error": (s or {}).get("error") if state == "failed" else None})
+    return rows
+
+
+def resubmit(batch: Path, scheduler: Scheduler | None = None) -> tuple[str | None, list[int]]:
+    """A new array over the failed or missing cases only. Returns (job id, indices)."""
+    batch = Path(batch).resolve()
+    scheduler = scheduler or Scheduler()
+    todo = [r["index"] for r in status(batch, scheduler) if r["state"] in ("failed", "missing")]
+    if not todo:
+        return None, []
+    manifest = load_manifest(batch)
+    opts = SlurmOptions(**manifest["slurm"])
+    k = len(manifest["jobs"])
+    script = f"resubmit-{k}.sh"
+    atomic_write(batch / script, batch_script(batch, manifest["name"], todo, opts))
+    return submit(batch, script, todo, scheduler), todo
+
+
+def collect(batch: Path):
+    """The same sweep.csv and figures as a local sweep, from the case folders."""
+    from .. import sweep_report
+
+    batch = Path(batch).resolve()
+    manifest = load_manifest(batch)
+    points = [sweep_mod.Point(tuple(c["values"].items())) for c in manifest["cases"]]
+    scenes = [scene_mod.load(batch / c["folder"] / "scene.toml") for c in manifest["cases"]]
+    table = sweep_mod.collect(batch, points, scenes)
+    sweep_report.figures(batch, table)
+    return table

@@ -1,0 +1,16 @@
+#!/bin/bash
+#SBATCH --job-name=slswf-pa12-table1
+#SBATCH --array=0-5
+#SBATCH --output=logs/%A_%a.out
+#SBATCH --ntasks=1
+#SBATCH --cpus-per-task=1
+#SBATCH --time=00:30:00
+#SBATCH --partition=debug
+#SBATCH --account=sls-lab
+#
+# slswf batch: array task N runs the case folder listed at index N in manifest.json; each
+# case folder holds its resolved scene, deck and bed. Submit by hand with:
+#   cd <BATCH> && sbatch submit.sh
+set -euo pipefail
+cd <BATCH>
+exec <PYTHON> -m slswf.hpc.task --batch <BATCH> --index "$SLURM_ARRAY_TASK_ID"

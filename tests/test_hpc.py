@@ -1,0 +1,192 @@
+"""HPC: batch script, status parsing and resubmission (golden files, a fake scheduler); a real
+single-node Slurm end to end (scripts/slurm-up.sh, started by .ci/run); 2 MPI ranks against 1."""
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pandas as pd
+import pytest
+from click.testing import CliRunner
+
+from slswf.cli import main
+from slswf.hpc import slurm
+
+GOLDEN = Path(__file__).parent / "golden"
+SMALL = ["--set", "bed.length=0.8e-3", "--set", "bed.width=0.5e-3", "--set", "bed.thickness=0.2e-3",
+         "--set", "laser.radius=100e-6", "--set", "laser.path=[[0.7e-3, 0.25e-3], [0.1e-3, 0.25e-3]]",
+         "--set", "numerics.cooldown=3e-4"]
+
+
+def normalise(text: str, batch: Path) -> str:
+    return text.replace(str(batch), "<BATCH>").replace(sys.executable, "<PYTHON>")
+
+
+def check_golden(name: str, text: str):
+    path = GOLDEN / name
+    if os.environ.get("SLSWF_UPDATE_GOLDEN"):
+        path.write_text(text)
+    assert text == path.read_text()
+
+
+def test_batch_script_golden(tmp_path):
+    opts = slurm.SlurmOptions(partition="debug", time="00:30:00", account="sls-lab", ranks=1)
+    check_golden("submit_array.sh", normalise(slurm.batch_script(tmp_path, "pa12-table1", [0, 1, 2, 3, 4, 5], opts), tmp_path))
+    two = slurm.SlurmOptions(ranks=2)
+    text = normalise(slurm.batch_script(tmp_path, "pa12-table1", [1, 4], two), tmp_path)
+    assert "#SBATCH --array=1,4" in text and "#SBATCH --ntasks=2" in text and "mpiexec" in text and " -n 2 " in text
+    assert "--partition" not in text and "--account" not in text
+    # the command line itself: executable first, then module and arguments (cf. atomate2's bug)
+    exec_line = [ln for ln in text.splitlines() if ln.startswith("exec ")][0].split()
+    assert exec_line[1].endswith("mpiexec") and exec_line[4] == "<PYTHON>" and exec_line[5:7] == ["-m", "slswf.hpc.task"]
+
+
+def test_options_are_validated_before_they_reach_a_script():
+    for bad in (dict(partition="debug; rm -rf /"), dict(account="a b"), dict(time="1h"), dict(ranks=0)):
+        with pytest.raises(Exception):
+            slurm.SlurmOptions(**bad).validate()
+
+
+def test_parsers():
+    assert slurm.parse_sbatch("1234\n") == "1234"
+    assert slurm.parse_sbatch("1234;cluster\n") == "1234"
+    with pytest.raises(RuntimeError):
+        slurm.parse_sbatch("sbatch: error: Batch job submission failed")
+    out = (GOLDEN / "squeue_r.txt").read_text()
+    assert slurm.parse_squeue(out) == {"17_0": "RUNNING", "17_1": "RUNNING", "17_2": "PENDING", "17_3": "PENDING"}
+    assert slurm.array_spec([0, 1, 2]) == "0-2" and slurm.array_spec([3, 1]) == "1,3" and slurm.array_spec([5]) == "5"
+
+
+class FakeSlurm:
+    """Records commands; answers sbatch with increasing job ids and squeue from a dict."""
+
+    def __init__(self):
+        self.calls, self.next_id, self.queue = [], 100, ""
+
+    def __call__(self, cmd, **kw):
+        self.calls.append((cmd, kw.get("cwd")))
+        if cmd[0] == "sbatch":
+            self.next_id += 1
+            return subprocess.CompletedProcess(cmd, 0, f"{self.next_id}\n", "")
+        return subprocess.CompletedProcess(cmd, 0, self.queue, "")
+
+
+def test_status_and_resubmit_with_a_fake_scheduler(tmp_path):
+    fake = FakeSlurm()
+    res = CliRunner().invoke(main, ["sweep", "--scheduler", "slurm", "--dry-run", "--quiet", "--out", str(tmp_path),
+                                    "--power", "2,5", "--speed", "0.5,1", *SMALL])
+    assert res.exit_code == 0, res.output + res.stderr
+    manifest = json.loads((tmp_path / "manifest.json").read_text())
+    assert [c["index"] for c in manifest["cases"]] == [0, 1, 2, 3]
+    for c in manifest["cases"]:
+        assert {p.name for p in (tmp_path / c["folder"]).iterdir()} >= {"scene.toml", "in.lammps", "bed.data"}
+    sched = slurm.Scheduler(fake)
+    job = slurm.submit(tmp_path, scheduler=sched)
+    assert job == "101" and fake.calls[-1] == (["sbatch", "--parsable", "submit.sh"], str(tmp_path))
+    fake.queue = "101_0|RUNNING\n101_1|PENDING\n"
+    (tmp_path / manifest["cases"][2]["folder"] / "summary.json").write_text(json.dumps({"status": "ok"}))
+    (tmp_path / manifest["cases"][3]["folder"] / "summary.json").write_text(json.dumps({"status": "failed", "error": "boom"}))
+    st = {r["index"]: r["state"] for r in slurm.status(tmp_path, sched)}
+    assert st == {0: "RUNNING", 1: "PENDING", 2: "ok", 3: "failed"}
+    fake.queue = ""  # 0 and 1 finished without a summary: missing
+    job2, todo = slurm.resubmit(tmp_path, sched)
+    assert todo == [0, 1, 3] and job2 == "102"
+    script = (tmp_path / "resubmit-1.sh").read_text()
+    check_golden("resubmit.sh", normalise(script, tmp_path))
+    st = {r["index"]: r["job"] for r in slurm.status(tmp_path, sched)}
+    assert st == {0: "102_0", 1: "102_1", 2: "101_2", 3: "102_3"}
+
+
+def test_status_of_a_folder_that_is_no_batch(tmp_path):
+    res = CliRunner().invoke(main, ["status", str(tmp_path)])
+    assert res.exit_code == 2 and "not an slswf batch folder" in res.stderr
+
+
+# --- real Slurm --------------------------------------------------------------------------------
+
+def _slurm_ready() -> str | None:
+    if shutil.which("sbatch") is None:
+        return "sbatch not found: start a single-node Slurm with scripts/slurm-up.sh (.ci/run does)"
+    res = subprocess.run(["sinfo", "-h", "-o", "%T"], capture_output=True, text=True)
+    if res.returncode != 0 or not res.stdout.strip():
+        return f"Slurm is installed but not answering: {res.stderr.strip()} (run scripts/slurm-up.sh)"
+    return None
+
+
+needs_slurm = pytest.mark.skipif(_slurm_ready() is not None, reason=_slurm_ready() or "")
+
+
+def _wait(batch: Path, timeout: float = 600) -> list[dict]:
+    t0 = time.time()
+    while time.time() - t0 < timeout:
+        rows = slurm.status(batch)
+        if all(r["state"] in ("ok", "failed", "missing") for r in rows):
+            return rows
+        time.sleep(1)
+    raise AssertionError(f"batch not done after {timeout} s: {rows}")
+
+
+@needs_slurm
+@pytest.mark.slow
+def test_real_slurm_two_by_two_with_a_failing_case(tmp_path):
+    batch = tmp_path / "batch"
+    run = CliRunner().invoke
+    res = run(main, ["sweep", "--scheduler", "slurm", "--dry-run", "--quiet", "--out", str(batch),
+                     "--power", "2,5", "--speed", "0.5,1", *SMALL])
+    assert res.exit_code == 0, res.output + res.stderr
+    victim = batch / json.loads((batch / "manifest.json").read_text())["cases"][1]["folder"] / "bed.data"
+    good = victim.read_bytes()
+    victim.write_text("not a data file\n")  # this case must fail on the compute node
+    t0 = time.time()
+    res = run(main, ["resubmit", str(batch)])  # a dry-run batch: every case is missing, so all go
+    assert res.exit_code == 0 and "cases 0,1,2,3" in res.output, res.output
+    rows = _wait(batch)
+    t_first = time.time() - t0
+    states = {r["index"]: r["state"] for r in rows}
+    assert states == {0: "ok", 1: "failed", 2: "ok", 3: "ok"}, rows
+    res = run(main, ["status", str(batch)])
+    assert res.exit_code == 1 and "failed" in res.output and "cannot load the case folder" in res.output
+    victim.write_bytes(good)
+    t0 = time.time()
+    res = run(main, ["resubmit", str(batch)])
+    assert "cases 1" in res.output, res.output
+    assert all(r["state"] == "ok" for r in _wait(batch))
+    t_second = time.time() - t0
+    res = run(main, ["collect", str(batch)])
+    assert res.exit_code == 0, res.output
+    table = pd.read_csv(batch / "sweep.csv")
+    assert len(table) == 4 and (table["status"] == "ok").all()
+    assert (batch / "figures" / "power_speed_map.png").exists()
+    print(f"real Slurm: 4 cases in {t_first:.1f} s, resubmitted 1 in {t_second:.1f} s")
+
+
+# --- MPI ranks -----------------------------------------------------------------------------------
+
+@pytest.mark.slow
+def test_two_ranks_give_the_result_of_one(tmp_path):
+    from slswf._mpi import mpiexec_path
+
+    mpiexec = mpiexec_path()
+    if mpiexec is None:
+        pytest.skip("mpiexec of the mpich wheel not found")
+    res = CliRunner().invoke(main, ["run", "--quiet", "--out", str(tmp_path / "one"), *SMALL])
+    assert res.exit_code == 0, res.output + res.stderr
+    two = tmp_path / "two"
+    shutil.copytree(tmp_path / "one", two)
+    (two / "summary.json").unlink()
+    proc = subprocess.run([str(mpiexec), "-n", "2", sys.executable, "-m", "slswf.hpc.task", str(two)],
+                          capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    a = json.loads((tmp_path / "one" / "summary.json").read_text())
+    b = json.loads((two / "summary.json").read_text())
+    assert b["status"] == "ok" and b["ranks"] == 2 and a["ranks"] == 1
+    assert b["peak_temperature_K"] == pytest.approx(a["peak_temperature_K"], rel=1e-9)
+    assert b["fused"]["particles"] == a["fused"]["particles"]
+    assert b["energy"]["stored_J"] == pytest.approx(a["energy"]["stored_J"], rel=1e-9)
+    ta, tb = pd.read_csv(tmp_path / "one" / "particles.csv"), pd.read_csv(two / "particles.csv")
+    assert (tb["peak_temperature_K"] - ta["peak_temperature_K"]).abs().max() < 1e-9 * ta["peak_temperature_K"].max()
