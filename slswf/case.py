@@ -29,12 +29,15 @@ def prepare(scene: Scene, bed: bed_mod.BedData | None = None, progress: bool = F
 
 
 def run(scene: Scene, out: Path, bed: bed_mod.BedData | None = None, progress: bool = False,
-        prepared: tuple[Model, Timestep] | None = None) -> dict:
+        prepared: tuple[Model, Timestep] | None = None, engine: str = "lammps") -> dict:
     """Run a case into `out` and return its summary. Bad input raises SceneError before `out` exists
     or is touched; a failed run leaves a summary with status "failed". Under MPI every rank calls
     this; rank 0 alone writes files."""
     from ._mpi import barrier
-    from .engines.lammps_engine import ENGINE, Runner, mpi_rank
+    from .engines import runner_class
+    from .engines.lammps_engine import mpi_rank
+
+    Runner = runner_class(engine)
 
     model, ts = prepared or prepare(scene, bed, progress)
     out = Path(out).resolve()
@@ -42,21 +45,22 @@ def run(scene: Scene, out: Path, bed: bed_mod.BedData | None = None, progress: b
     root = mpi_rank() == 0
     if root:
         (out / SUMMARY).unlink(missing_ok=True)  # a rerun never leaves an old "ok" beside new files
-        for stale in ("timeseries.csv", "ledger.csv", "particles.csv", "dump.lammpstrj", "run.json", "traceback.txt"):
+        for stale in ("timeseries.csv", "ledger.csv", "particles.csv", "dump.lammpstrj", "run.json", "traceback.txt",
+                      "in.lammps", "log.lammps", "in.liggghts", "log.liggghts", "reference.json"):
             (out / stale).unlink(missing_ok=True)
         shutil.rmtree(out / "figures", ignore_errors=True)
         atomic_write(out / "scene.toml", scene.to_toml())
         if model.bed.folder is not None:
             bed_mod.copy_into(model.bed, out)
-    base = {"engine": ENGINE, "engine_version": _lammps_package_version(), "particles": model.bed.n, "timestep_s": ts.dt, "steps": ts.steps}
+    base = {"engine": engine, "engine_version": _lammps_package_version() if engine == "lammps" else None, "particles": model.bed.n, "timestep_s": ts.dt, "steps": ts.steps}
     try:
         info = Runner(model, ts, progress=progress).run(out)
         if not root:
             barrier()  # wait while rank 0 analyses
             return {"status": "worker", "rank": info["rank"]}
-        write_json(out / "run.json", {**info, "engine": ENGINE, "engine_version": info["engine_version"],
+        write_json(out / "run.json", {**info, "engine": engine, "engine_version": info["engine_version"],
                                        "limits": [l.__dict__ for l in ts.limits]})
-        summary = summarise(out, info, info["engine_version"], model, ts)
+        summary = summarise(out, info, info["engine_version"], model, ts, engine)
     except (RunError, Exception) as e:  # a failed case is recorded, never half-reported
         if not root:
             barrier()
@@ -79,9 +83,8 @@ def _lammps_package_version() -> str:
         return "lammps"
 
 
-def summarise(out: Path, info: dict, version: str, model: Model, ts: Timestep) -> dict:
+def summarise(out: Path, info: dict, version: str, model: Model, ts: Timestep, engine: str = "lammps") -> dict:
     from . import report
-    from .engines.lammps_engine import ENGINE
 
     case = Case(out)
     series = case.timeseries()
@@ -89,7 +92,7 @@ def summarise(out: Path, info: dict, version: str, model: Model, ts: Timestep) -
     peak, t_peak = case.peak()
     scene = model.scene
     summary = {
-        "status": "ok", "error": None, "engine": ENGINE, "engine_version": version, "slswf_version": __version__,
+        "status": "ok", "error": None, "engine": engine, "engine_version": version, "slswf_version": __version__,
         "particles": info["particles"], "ranks": info.get("ranks", 1), "timestep_s": ts.dt, "steps": ts.steps,
         "simulated_time_s": ts.steps * ts.dt, "wall_time_s": info["wall_time_s"],
         "peak_temperature_K": peak, "peak_temperature_C": kelvin_to_celsius(peak), "time_of_peak_s": t_peak,

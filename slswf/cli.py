@@ -45,8 +45,10 @@ def main() -> None:
 @SCENE_ARG
 @click.option("--out", type=click.Path(file_okay=False), default=None, help="Case folder [default: runs/<scene name>].")
 @SET_OPT
+@click.option("--engine", type=click.Choice(["lammps", "reference", "liggghts"]), default="lammps", show_default=True,
+              help="lammps: in-process LAMMPS; reference: numpy implementation of the paper's equations; liggghts: LIGGGHTS 3.8.")
 @click.option("--quiet", is_flag=True, help="No progress bars.")
-def run(scene, out, overrides, quiet):
+def run(scene, out, overrides, engine, quiet):
     """Run one case and write its case folder (summary.json, timeseries.csv, dumps, figures)."""
     from . import case
 
@@ -56,7 +58,7 @@ def run(scene, out, overrides, quiet):
     except SceneError as e:
         _fail(e)
     out = Path(out or Path("runs") / s.name)
-    summary = case.run(s, out, progress=not quiet, prepared=prepared)
+    summary = case.run(s, out, progress=not quiet, prepared=prepared, engine=engine)
     if summary["status"] != "ok":
         click.echo(f"case failed: {summary['error']}", err=True)
         sys.exit(1)
@@ -194,6 +196,29 @@ def resubmit(batch_dir):
         click.echo("nothing to resubmit: every case is ok, pending or running")
     else:
         click.echo(f"submitted job {job} for cases {','.join(map(str, indices))}")
+
+
+@main.command()
+@SCENE_ARG
+@click.option("--engines", default="lammps,reference", show_default=True,
+              help="Comma-separated: lammps (in-process LAMMPS), reference (numpy, the paper's equations), liggghts (LIGGGHTS 3.8).")
+@click.option("--out", type=click.Path(file_okay=False), default=None, help="Folder [default: compare/<scene name>].")
+@SET_OPT
+@click.option("--quiet", is_flag=True, help="No progress bars.")
+def compare(scene, engines, out, overrides, quiet):
+    """Run several engines on the same scene and bed; write compare.csv and compare.png."""
+    from . import compare as cmp
+
+    s = _load(scene, overrides)
+    try:
+        names = cmp.parse_engines(engines)
+        out = Path(out or Path("compare") / s.name)
+        table = cmp.run(s, names, out, progress=not quiet)
+    except SceneError as e:
+        _fail(e)
+    click.echo(table.drop(columns=["error"]).to_string(index=False))
+    click.echo(f"\n{out / 'compare.csv'}; {out / 'compare.png'}")
+    sys.exit(0 if (table["status"] == "ok").all() else 1)
 
 
 @main.command()

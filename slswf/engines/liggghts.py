@@ -1,0 +1,258 @@
+"""Engine `liggghts`: the same scene on the same bed with LIGGGHTS 3.8 (Debian package `liggghts`),
+run as a subprocess; its output is turned into the same case folder.
+
+Mapping (tested on two spheres and a sphere on the plate in tests/test_engines.py):
+- conduction: LIGGGHTS `heat/gran/conduction` conducts H = 2 k sqrt(pi) a_lens with a_lens the
+  radius of the lens where the spheres overlap (a_lens^2 = R^2 - (d/2)^2 for equal spheres, about
+  2 delta R* against LAMMPS' a^2 = delta R*): about 2.5 x LAMMPS `heat radius` for the same k.
+  slswf gives LIGGGHTS k = k_contact x sum(a) / sum(sqrt(pi) a_lens) over the bed's contacts, so
+  the total contact conductance is the same and each contact's within ~delta/(4R).
+- plate: LIGGGHTS' wall conduction uses the particles' (already scaled) conductivity with a
+  different geometric factor, so the plate term G_i (T_w - T_i) with slswf's G_i goes into the
+  per-particle heat source instead, exactly as the other engines apply it.
+- laser: a per-step heat source `set ... heatSource v_hs` evaluated at each step's mid-time; each
+  particle's visible area, centroid and second moments come from slswf's ray casting, and the
+  Gaussian is integrated over it to second order (the other engines sum it over pixels: the two
+  agree to a few 0.1 %).
+- convection and radiation: in the same heat source, over each particle's visible area.
+- bookkeeping (peak temperature, its time, first time fused) in per-atom properties updated after
+  every step; energies by `fix ave/time ... ave running` of the rates.
+"""
+from __future__ import annotations
+
+import math
+import os
+import shutil
+import subprocess
+import time
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from .. import __version__
+from ..deck import fmt
+from ..errors import RunError, SceneError
+from ..model import SIGMA_SB, Model
+from ..stability import Timestep
+from .lammps_engine import LEDGER_COLUMNS
+
+ENGINE = "liggghts"
+BINARY = "liggghts"
+
+
+def available() -> str | None:
+    return shutil.which(BINARY)
+
+
+def exposure_moments(model: Model) -> dict[str, np.ndarray]:
+    """Visible area, centroid and covariance of each particle's lit pixels."""
+    own = model.owner
+    h = model.grid.h
+    n = model.bed.n
+    ix, iy = np.nonzero(own >= 0)
+    o = own[ix, iy]
+    x, y = (ix + 0.5) * h, (iy + 0.5) * h
+    cnt = np.bincount(o, minlength=n).astype(float)
+    safe = np.maximum(cnt, 1)
+    cx, cy = np.bincount(o, x, n) / safe, np.bincount(o, y, n) / safe
+    mxx = np.bincount(o, x * x, n) / safe - cx**2
+    myy = np.bincount(o, y * y, n) / safe - cy**2
+    mxy = np.bincount(o, x * y, n) / safe - cx * cy
+    return {"area": cnt * h * h, "cx": cx, "cy": cy, "mxx": np.maximum(mxx, 0), "mxy": mxy, "myy": np.maximum(myy, 0)}
+
+
+def lens_ratio(model: Model) -> float:
+    """sum(a) / sum(sqrt(pi) a_lens) over the contacts: LIGGGHTS k = k_contact x this."""
+    pairs = model.pairs
+    if not len(pairs):
+        return 1.0
+    r = model.bed.radius
+    ri, rj = r[pairs[:, 0]], r[pairs[:, 1]]
+    d = np.linalg.norm(model.bed.xyz[pairs[:, 0]] - model.bed.xyz[pairs[:, 1]], axis=1)
+    # radius of the circle where the two spheres intersect
+    a_lens2 = ri**2 - ((d**2 - rj**2 + ri**2) / (2 * d)) ** 2
+    return float(model.contact_radius_lammps.sum() / (math.sqrt(math.pi) * np.sqrt(np.maximum(a_lens2, 0)).sum()))
+
+
+def _clamp(u: str) -> str:
+    return f"(({u})>0)*((({u})<1)*({u})+(({u})>=1))"
+
+
+def beam_expressions(model: Model, t: str) -> tuple[str, str, str]:
+    L = model.scene.laser
+    p = np.asarray(L.path, float)
+    seg = np.diff(p, axis=0)
+    dur = np.hypot(seg[:, 0], seg[:, 1]) / L.speed
+    t0 = np.r_[0.0, np.cumsum(dur)][:-1]
+    bx, by = [fmt(p[0, 0])], [fmt(p[0, 1])]
+    for (dx, dy), ts, d in zip(seg, t0, dur):
+        u = _clamp(f"(v_{t}-{fmt(ts)})/{fmt(d)}")
+        bx.append(f"{fmt(dx)}*{u}")
+        by.append(f"{fmt(dy)}*{u}")
+    on = f"(v_{t}>=0)*(v_{t}<={fmt(float(dur.sum()))})"
+    return "+".join(bx), "+".join(by), on
+
+
+def laser_expression(model: Model, suffix: str) -> str:
+    s = model.scene
+    w2 = s.laser.radius**2
+    q0 = 2 * s.laser.power / (math.pi * w2)
+    dx, dy = f"(f_cx-v_bx{suffix})", f"(f_cy-v_by{suffix})"
+    corr = f"(1+8*(f_mxx*{dx}^2+2*f_mxy*{dx}*{dy}+f_myy*{dy}^2)/{fmt(w2 * w2)}-2*(f_mxx+f_myy)/{fmt(w2)})"
+    return f"{fmt(s.material.absorptivity * q0)}*f_area*exp(-2*({dx}^2+{dy}^2)/{fmt(w2)})*{corr}*v_on{suffix}"
+
+
+def deck(model: Model, ts: Timestep) -> str:
+    s = model.scene
+    eff = set(s.effects.enabled)
+    env = s.environment
+    terms: list[tuple[str, str, str]] = []  # (ledger term, rate expression for the source, for the ledger)
+    beam = ""
+    if "laser" in eff:
+        lines = []
+        for suffix, t in (("", "tm"), ("p", "tp")):
+            bx, by, on = beam_expressions(model, t)
+            lines += [f"variable        bx{suffix} equal {bx}", f"variable        by{suffix} equal {by}", f"variable        on{suffix} equal {on}"]
+        beam = "\n".join(lines)
+        terms.append(("laser_absorbed_J", laser_expression(model, ""), laser_expression(model, "p")))
+    if "convection" in eff:
+        e = f"{fmt(env.convection_coefficient)}*f_area*({fmt(env.chamber_temperature)}-f_Temp)"
+        terms.append(("convection_J", e, e))
+    if "radiation" in eff:
+        e = f"{fmt(s.material.emissivity * SIGMA_SB)}*f_area*({fmt(env.chamber_temperature ** 4)}-f_Temp^4)"
+        terms.append(("radiation_J", e, e))
+    if "plate" in eff:
+        e = f"f_gplate*({fmt(env.plate_temperature)}-f_Temp)"
+        terms.append(("plate_J", e, e))
+    ledger = [f"variable        r{k} atom {led}\ncompute         r{k} all reduce sum v_r{k}" for k, (_, _, led) in enumerate(terms)]
+    if terms:
+        ledger.append(f"fix             energy all ave/time 1 {ts.steps_per_output} {ts.steps_per_output} "
+                      + " ".join(f"c_r{k}" for k in range(len(terms))) + " ave running")
+    plate = "fix             gplate all property/atom gplate scalar yes no no 0" if "plate" in eff else ""
+    text = resources.files("slswf.lammps_inputs").joinpath("liggghts_run.lmp").read_text()
+    k_contact = model.k_contact if "conduction" in eff else 0.0
+    ratio = lens_ratio(model)
+    return text.format(
+        name=s.name, version=__version__, skin=fmt(0.2 * float(model.bed.radius.min())),
+        k_liggghts=fmt(k_contact * ratio), k_contact=f"{k_contact:.6g}", ratio_pairs=f"{ratio:.6g}",
+        cp=fmt(s.material.specific_heat), t_initial=fmt(s.bed.temperature), plate=plate, dt=fmt(ts.dt), beam=beam,
+        heat_source="+".join(f"({src})" for _, src, _ in terms) or "0", ledger="\n".join(ledger),
+        ledger_thermo=" ".join(f"f_energy[{k + 1}]" for k in range(len(terms))) if len(terms) > 1 else ("f_energy" if terms else ""),
+        t_sinter=fmt(s.material.sintering_temperature), steps_per_output=ts.steps_per_output, steps=ts.steps,
+    ), [t for t, _, _ in terms]
+
+
+def write_inputs(model: Model, folder: Path) -> None:
+    b = model.bed
+    box = (model.scene.bed.length, model.scene.bed.width, float((b.xyz[:, 2] + b.radius).max() + 4 * b.radius.max()))
+    lines = ["slswf bed for LIGGGHTS (atom_style granular: id type diameter density x y z)", "", f"{b.n} atoms", "1 atom types", "",
+             f"0.0 {fmt(box[0])} xlo xhi", f"0.0 {fmt(box[1])} ylo yhi", f"0.0 {fmt(box[2])} zlo zhi", "", "Atoms", ""]
+    lines += [f"{i + 1} 1 {2 * r:.17g} {b.density:.17g} {x:.17g} {y:.17g} {z:.17g}" for i, (r, (x, y, z)) in enumerate(zip(b.radius, b.xyz))]
+    (folder / "bed.liggghts.data").write_text("\n".join(lines) + "\n")
+    mom = exposure_moments(model)
+    g = model.plate_conductance
+    out = []
+    for i in range(b.n):
+        kv = [f"property/atom {k} {mom[k][i]:.12g}" for k in ("area", "cx", "cy", "mxx", "mxy", "myy") if mom["area"][i] > 0]
+        if g[i] > 0 and model.scene.effects.plate:
+            kv.append(f"property/atom gplate {g[i]:.12g}")
+        out += [f"set atom {i + 1} {item}" for item in kv]  # LIGGGHTS' set takes one property at a time
+    (folder / "exposure.liggghts").write_text("\n".join(out) + "\n")
+
+
+def parse_thermo(log: str, n_terms: int, every: int) -> list[list[float]]:
+    """Thermo rows at multiples of `every` (LIGGGHTS prints a block per 1-step sub-run), last wins."""
+    by_step: dict[int, list[float]] = {}
+    inside = False
+    for line in log.splitlines():
+        parts = line.split()
+        if parts[:2] == ["Step", "tmax"]:
+            inside = True
+            continue
+        if inside:
+            if line.startswith("Loop time"):
+                inside = False
+                continue
+            try:
+                row = [float(p) for p in parts]
+            except ValueError:
+                continue
+            if len(row) == 4 + n_terms and int(row[0]) % every == 0:
+                by_step[int(row[0])] = row
+    return [by_step[k] for k in sorted(by_step)]
+
+
+def read_frames(path: Path) -> list[tuple[int, np.ndarray]]:
+    """(step, rows) per frame of dump.liggghts; rows sorted by id: id type radius x y z T tpeak tpeakt tfused."""
+    frames, lines = [], path.read_text().splitlines()
+    i = 0
+    while i < len(lines):
+        if lines[i].startswith("ITEM: TIMESTEP"):
+            step = int(lines[i + 1])
+            n = int(lines[i + 3])
+            data = np.array([ln.split() for ln in lines[i + 9:i + 9 + n]], dtype=float)
+            frames.append((step, data[np.argsort(data[:, 0])]))
+            i += 9 + n
+        else:
+            i += 1
+    return frames
+
+
+class LiggghtsRunner:
+    def __init__(self, model: Model, ts: Timestep, progress: bool = False):
+        self.model, self.ts = model, ts
+        if available() is None:
+            raise SceneError("--engine", "LIGGGHTS is not installed (Debian: apt-get install liggghts)")
+        if model.scene.effects.mechanics:
+            raise SceneError("effects.mechanics", "the liggghts engine runs thermal-only (frozen) scenes")
+        if model.initial_temperature is not None:
+            raise SceneError("bed.temperature", "the liggghts engine takes a uniform initial temperature")
+
+    def run(self, case: Path) -> dict:
+        m, ts = self.model, self.ts
+        case = Path(case).resolve()
+        text, terms = deck(m, ts)
+        (case / "in.liggghts").write_text(text)
+        write_inputs(m, case)
+        cmd = [BINARY, "-in", "in.liggghts", "-log", "log.liggghts"]
+        if shutil.which("stdbuf"):
+            cmd = ["stdbuf", "-o0"] + cmd  # MPI_Abort would drop buffered error messages
+        env = {**os.environ, "OMPI_ALLOW_RUN_AS_ROOT": "1", "OMPI_ALLOW_RUN_AS_ROOT_CONFIRM": "1"}
+        t0 = time.perf_counter()
+        proc = subprocess.run(cmd, cwd=case, capture_output=True, text=True, env=env)
+        wall = time.perf_counter() - t0
+        (case / "stdout.liggghts").write_text(proc.stdout + proc.stderr)
+        errors = [ln for ln in (proc.stdout + proc.stderr).splitlines() if "ERROR" in ln]
+        if proc.returncode != 0 or errors:
+            raise RunError(f"LIGGGHTS failed: {errors[0] if errors else proc.stderr.strip()[-300:]}")
+        rows = parse_thermo((case / "log.liggghts").read_text(), len(terms), ts.steps_per_output)
+        ledger = []
+        for r in rows:
+            step, tmax, tmean, stored = r[:4]
+            row = dict.fromkeys(LEDGER_COLUMNS, 0.0)
+            row.update({"time_s": step * ts.dt, "max_temperature_K": tmax, "mean_temperature_K": tmean, "stored_J": stored})
+            for term, avg in zip(terms, r[4:]):
+                energy = avg * (step + 1) * ts.dt  # running mean over the samples at steps 0..step
+                row[term] = -energy if term in ("convection_J", "radiation_J", "plate_J") else energy
+            ledger.append(row)
+        pd.DataFrame(ledger, columns=LEDGER_COLUMNS).to_csv(case / "ledger.csv", index=False)
+        frames = read_frames(case / "dump.liggghts")
+        with open(case / "dump.lammpstrj", "w") as fh:  # the contract's dump: id type radius x y z temperature
+            for step, d in frames:
+                fh.write(f"ITEM: TIMESTEP\n{step}\nITEM: NUMBER OF ATOMS\n{len(d)}\nITEM: BOX BOUNDS ff ff ff\n")
+                for a in range(3):
+                    fh.write(f"{d[:, 3 + a].min():.16e} {d[:, 3 + a].max():.16e}\n")
+                fh.write("ITEM: ATOMS id type radius x y z temperature\n")
+                fh.write("".join(f"{int(v[0])} 1 {v[2]:.10g} {v[3]:.10g} {v[4]:.10g} {v[5]:.10g} {v[6]:.10g}\n" for v in d))
+        last = frames[-1][1]
+        tf = last[:, 9]
+        pd.DataFrame({
+            "id": last[:, 0].astype(int), "x_m": last[:, 3], "y_m": last[:, 4], "z_m": last[:, 5], "radius_m": last[:, 2],
+            "exposed_area_m2": m.exposed_area, "final_temperature_K": last[:, 6], "peak_temperature_K": last[:, 7],
+            "time_of_peak_s": last[:, 8], "time_fused_s": np.where(tf < 0, np.nan, tf),
+        }).to_csv(case / "particles.csv", index=False, float_format="%.10g")
+        version = (proc.stdout.splitlines() or ["LIGGGHTS"])[0].strip()
+        return {"wall_time_s": wall, "steps": ts.steps, "timestep_s": ts.dt, "particles": m.bed.n, "ranks": 1, "rank": 0,
+                "engine_version": version}

@@ -1,0 +1,129 @@
+"""Engines against each other: the numpy reference engine (the paper's equations) and LIGGGHTS 3.8
+against LAMMPS on the same bed. LIGGGHTS tests skip where the `liggghts` binary is absent."""
+from __future__ import annotations
+
+import math
+import shutil
+
+import numpy as np
+import pandas as pd
+import pytest
+from click.testing import CliRunner
+from scipy.spatial import cKDTree
+
+from slswf import case
+from slswf.cli import main
+from slswf.engines.reference import cell_list_pairs
+
+from .conftest import effects, make_scene
+
+R = 50e-6
+needs_liggghts = pytest.mark.skipif(shutil.which("liggghts") is None,
+                                    reason="LIGGGHTS not installed: apt-get install liggghts (.ci/run does)")
+
+
+def test_cell_list_finds_the_same_contacts_as_a_kd_tree():
+    rng = np.random.default_rng(0)
+    xyz = rng.uniform(0, 1e-3, (600, 3))
+    r = rng.uniform(20e-6, 60e-6, 600)
+    pairs, delta = cell_list_pairs(xyz, r)
+    tree = cKDTree(xyz).query_pairs(2 * r.max(), output_type="ndarray")
+    d = np.linalg.norm(xyz[tree[:, 0]] - xyz[tree[:, 1]], axis=1)
+    ref = {tuple(p) for p, dd in zip(np.sort(tree, axis=1), d) if r[p[0]] + r[p[1]] - dd > 0}
+    assert {tuple(p) for p in pairs} == ref and np.all(delta > 0)
+
+
+def small_scene(**kw):
+    return make_scene(bed={"length": 1.0e-3, "width": 0.6e-3, "thickness": 0.25e-3},
+                      laser={"path": [[0.85e-3, 0.3e-3], [0.15e-3, 0.3e-3]], "radius": 100e-6},
+                      numerics={"cooldown": 1e-3}, **kw)
+
+
+def both(tmp_path, engine, scene=None, bed=None):
+    s = scene or small_scene()
+    prep = case.prepare(s, bed=bed)
+    a = case.run(s, tmp_path / "lammps", prepared=prep)
+    b = case.run(s, tmp_path / engine, prepared=prep, engine=engine)
+    assert a["status"] == "ok" and b["status"] == "ok", (a.get("error"), b.get("error"))
+    return a, b, pd.read_csv(tmp_path / "lammps" / "particles.csv"), pd.read_csv(tmp_path / engine / "particles.csv")
+
+
+def test_reference_engine_matches_lammps_to_round_off(tmp_path):
+    a, b, pa, pb = both(tmp_path, "reference")
+    assert b["engine"] == "reference"
+    assert b["peak_temperature_K"] == pytest.approx(a["peak_temperature_K"], rel=1e-10)
+    assert b["fused"] == a["fused"]
+    np.testing.assert_allclose(pb["peak_temperature_K"], pa["peak_temperature_K"], rtol=1e-10)
+    np.testing.assert_allclose(pb["final_temperature_K"], pa["final_temperature_K"], rtol=1e-10)
+    for k in ("laser_absorbed_J", "convection_J", "radiation_J", "plate_J", "stored_J"):
+        assert b["energy"][k] == pytest.approx(a["energy"][k], rel=1e-8, abs=1e-15)
+
+
+def test_reference_mechanics_collision_conserves_momentum_and_restitution(hand_bed, tmp_path):
+    """Eq. 2 with the damping chosen for restitution e: two spheres meet head on; x-momentum is
+    conserved and they part with e times their approach speed."""
+    from slswf.engines.reference import ReferenceRunner
+    from slswf.model import Model
+    from slswf.stability import Timestep
+
+    b = hand_bed([[0.3e-3, 0.3e-3, 0.3e-3], [0.3e-3 + 2 * R + 1e-7, 0.3e-3, 0.3e-3]], [R, R])
+    b.info["pour"] = {"kn": 1.0, "kt": 0.3, "restitution": 0.5, "friction": 0.0, "kr": 0.3, "rolling_friction": 0.0}
+    s = make_scene(bed={"length": 0.8e-3, "width": 0.6e-3, "thickness": 0.6e-3}, laser={"path": [[0.1e-3, 0.3e-3], [0.5e-3, 0.3e-3]]},
+                   effects=effects("mechanics"))
+    m = Model(s, b)
+    runner = ReferenceRunner(m, Timestep(1e-7, 10, 10, (), None))
+    xyz, vel = m.bed.xyz.copy(), np.array([[0.01, 0, 0], [-0.01, 0, 0]])
+    mass = m.bed.mass
+    for _ in range(20000):
+        pairs, delta = cell_list_pairs(xyz, m.bed.radius)
+        xyz, vel = runner._move(xyz, vel, m.bed.radius, mass, pairs, delta, 1e-7)
+        vel[:, 2] = 0.0  # gravity is not the subject here
+        if len(pairs) == 0 and vel[0, 0] < 0:
+            break
+    assert mass @ vel[:, 0] == pytest.approx(0.0, abs=1e-12 * mass[0])
+    e = (vel[1, 0] - vel[0, 0]) / 0.02
+    assert e == pytest.approx(0.5, rel=0.05)
+
+
+@needs_liggghts
+def test_liggghts_conductance_mapping_on_two_spheres_and_the_plate(hand_bed, tmp_path):
+    """A sphere on a hot plate and a second sphere on top of it: LIGGGHTS' lens conductance, mapped
+    by slswf, relaxes both as LAMMPS does."""
+    b = hand_bed([[0.2e-3, 0.2e-3, R - 0.5e-6], [0.2e-3, 0.2e-3, 3 * R - 1.5e-6]], [R, R])
+    s = make_scene(bed={"length": 0.4e-3, "width": 0.4e-3, "thickness": 0.2e-3}, laser={"path": [[0.1e-3, 0.2e-3], [0.3e-3, 0.2e-3]]},
+                   effects=effects("conduction", "plate"), environment={"plate_temperature": 600.0},
+                   numerics={"cooldown": 0.05, "timestep": 1e-5, "output_interval": 1e-3})
+    a, g, pa, pg = both(tmp_path, "liggghts", s, b)
+    rise_a = pa["final_temperature_K"].to_numpy() - s.bed.temperature
+    rise_g = pg["final_temperature_K"].to_numpy() - s.bed.temperature
+    assert rise_a[1] > 1.0  # heat reached the upper sphere through the contact
+    np.testing.assert_allclose(rise_g, rise_a, rtol=2e-3)
+
+
+@needs_liggghts
+def test_liggghts_agrees_with_lammps_on_a_poured_bed(tmp_path):
+    """With the paper's beam (r_l = 4 particle radii): LIGGGHTS integrates the Gaussian over each
+    visible area to second order, the others over pixels; they agree within 1 % on the peak."""
+    s = make_scene(bed={"length": 1.4e-3, "width": 1.0e-3, "thickness": 0.25e-3},
+                   laser={"path": [[1.2e-3, 0.5e-3], [0.2e-3, 0.5e-3]]}, numerics={"cooldown": 1e-3})
+    a, g, pa, pg = both(tmp_path, "liggghts", s)
+    base = 446.15
+    assert (g["peak_temperature_K"] - base) == pytest.approx(a["peak_temperature_K"] - base, rel=0.01)
+    assert g["fused"]["particles"] == pytest.approx(a["fused"]["particles"], rel=0.02)
+    assert g["energy"]["balance_error"] < 1e-2
+    assert (tmp_path / "liggghts" / "in.liggghts").exists() and (tmp_path / "liggghts" / "log.liggghts").exists()
+
+
+def test_compare_command_writes_table_and_figure(tmp_path):
+    res = CliRunner().invoke(main, ["compare", "--quiet", "--engines", "lammps,reference", "--out", str(tmp_path),
+                                    "--set", "bed.length=0.8e-3", "--set", "bed.width=0.5e-3", "--set", "bed.thickness=0.2e-3",
+                                    "--set", "laser.radius=100e-6", "--set", "laser.path=[[0.7e-3, 0.25e-3], [0.1e-3, 0.25e-3]]",
+                                    "--set", "numerics.cooldown=3e-4"])
+    assert res.exit_code == 0, res.output + res.stderr
+    t = pd.read_csv(tmp_path / "compare.csv")
+    assert list(t["engine"]) == ["lammps", "reference"]
+    assert {"peak_temperature_K", "fused_particles", "fused_area_m2", "laser_absorbed_J", "wall_time_s", "particle_steps_per_s"} <= set(t.columns)
+    assert abs(t["peak_rise_diff_vs_lammps"].iloc[1]) < 1e-9
+    assert (tmp_path / "compare.png").exists()
+    res = CliRunner().invoke(main, ["compare", "--engines", "lammps,abaqus"])
+    assert res.exit_code == 2 and "--engines" in res.stderr
