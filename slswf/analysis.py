@@ -150,6 +150,40 @@ class Case:
             "laser_transmitted_J": float(last.get("laser_transmitted_J", 0.0)),  # reached the plate through gaps
         }
 
+    def bonds(self) -> pd.DataFrame | None:
+        path = self.folder / "bonds.csv"
+        return pd.read_csv(path) if path.exists() else None
+
+    def clusters(self) -> np.ndarray | None:
+        """Cluster label per particle from the sintering bonds (connected components), -1 if unbonded."""
+        from scipy.sparse import coo_matrix
+        from scipy.sparse.csgraph import connected_components
+
+        b = self.bonds()
+        if b is None:
+            return None
+        n = len(self.particles)
+        i, j = b["id_i"].to_numpy() - 1, b["id_j"].to_numpy() - 1
+        g = coo_matrix((np.ones(len(i)), (i, j)), shape=(n, n))
+        _, labels = connected_components(g, directed=False)
+        bonded = np.zeros(n, bool)
+        bonded[i] = bonded[j] = True
+        return np.where(bonded, labels, -1)
+
+    def sintering(self) -> dict | None:
+        labels = self.clusters()
+        if labels is None:
+            return None
+        b = self.bonds()
+        sizes = np.bincount(labels[labels >= 0]) if (labels >= 0).any() else np.zeros(0, int)
+        sizes = sizes[sizes > 0]
+        bonded = labels >= 0
+        fused = self.fused_mask()
+        return {"bonds": int(len(b)), "bonded_particles": int(bonded.sum()), "clusters": int(len(sizes)),
+                "largest_cluster": int(sizes.max()) if len(sizes) else 0,
+                "bonded_not_fused": int((bonded & ~fused).sum()),
+                "fused_in_clusters": float((bonded & fused).sum() / max(fused.sum(), 1))}
+
     def peak(self) -> tuple[float, float]:
         pk = self.particles["peak_temperature_K"].to_numpy()
         i = int(np.argmax(pk))

@@ -140,6 +140,18 @@ def write_data(path: Path, xyz: np.ndarray, radius: np.ndarray, density: float, 
     path.write_text("\n".join(lines) + "\n")
 
 
+def write_bpm_data(path: Path, xyz: np.ndarray, radius: np.ndarray, density: float, box: tuple[float, float, float]) -> None:
+    """The bed for atom_style bpm/sphere (sintering bonds): id molecule type diameter density x y z."""
+    lines = [
+        "slswf bed (atom_style bpm/sphere: id molecule type diameter density x y z)", "",
+        f"{len(radius)} atoms", "1 atom types", "1 bond types", "",
+        f"0.0 {fmt(box[0])} xlo xhi", f"0.0 {fmt(box[1])} ylo yhi", f"0.0 {fmt(box[2])} zlo zhi", "",
+        "Atoms # bpm/sphere", "",
+    ]
+    lines += [f"{i + 1} {i + 1} 1 {2 * r:.17g} {density:.17g} {x:.17g} {y:.17g} {z:.17g}" for i, (r, (x, y, z)) in enumerate(zip(radius, xyz))]
+    path.write_text("\n".join(lines) + "\n")
+
+
 def read_data(path: Path) -> tuple[np.ndarray, np.ndarray, float, tuple[float, float, float]]:
     text = path.read_text().splitlines()
     box = []

@@ -103,6 +103,9 @@ def summarise(out: Path, info: dict, version: str, model: Model, ts: Timestep, e
         "bed": model.bed.info.get("stats", {}) | {"effective_conductivity_W_mK": model.effective_conductivity(),
                                                    "contact_conductance_mean_W_K": float(model.contact_conductance.mean()) if len(model.pairs) else 0.0},
     }
+    sint = case.sintering()
+    if sint is not None:
+        summary["sintering"] = sint
     summary["figures"] = [str(p.relative_to(out)) for p in report.case_figures(case, series)]
     return summary
 

@@ -54,7 +54,10 @@ def ledger_terms(model: "Model") -> list[str]:
 def run_deck(model: "Model", ts: "Timestep", version: str = "") -> str:
     """The heating run's deck for (scene, bed) with the chosen time step."""
     s = model.scene
+    from .effects import enabled
+
     terms = ledger_terms(model)
+    bonds = any(e.requires_bonds for e in enabled(s))
     props = "".join(f" d_{t}" for t in terms)
     columns = " ".join(f"c_track[{i + 2}]" for i in range(1 + len(terms)))  # stored, then each term
     frozen = not s.effects.mechanics
@@ -72,4 +75,6 @@ def run_deck(model: "Model", ts: "Timestep", version: str = "") -> str:
         skin=fmt(0.2 * float(model.bed.radius.min())),
         neigh_modify="once yes" if frozen else "delay 0 every 1 check yes",
         effects_block=effects_block(model), dump=dump, ledger_properties=props, ledger_columns=columns,
+        atom_style="bpm/sphere" if bonds else "sphere 1",
+        read_data="bed.bpm.data extra/bond/per/atom 16 extra/special/per/atom 64" if bonds else "bed.data",
     )

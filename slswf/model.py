@@ -20,6 +20,7 @@ class Model:
     scene: Scene
     bed: BedData
     initial_temperature: np.ndarray | None = None  # per particle (K); default: the bed's preheat
+    initial_velocity: np.ndarray | None = None  # (N, 3) m/s; default: at rest (tests of the mechanics)
 
     @cached_property
     def t_initial(self) -> np.ndarray:

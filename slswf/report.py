@@ -107,7 +107,18 @@ def fused_region(case: Case, out: Path, ax=None) -> Path | None:
     if img.any():
         ax.contour(img.T.astype(float), levels=[0.5], colors="red", linewidths=1.2, extent=extent, origin="lower")
     f = case.fused()
-    ax.set_title(f"{case.scene.laser.power:g} W, {case.scene.laser.speed:g} m/s: fused {f['particles']} particles, {f['area_m2'] * 1e6:.3f} mm² (peak T seen from above)", fontsize=8)
+    title = f"{case.scene.laser.power:g} W, {case.scene.laser.speed:g} m/s: fused {f['particles']} particles, {f['area_m2'] * 1e6:.3f} mm² (peak T seen from above)"
+    bonds, labels = case.bonds(), case.clusters()
+    if bonds is not None and len(bonds):
+        from matplotlib.collections import LineCollection
+
+        xyz = case.xyz * MM
+        i, j = bonds["id_i"].to_numpy() - 1, bonds["id_j"].to_numpy() - 1
+        segs = np.stack([xyz[i, :2], xyz[j, :2]], axis=1)
+        lc = LineCollection(segs, array=labels[i].astype(float), cmap="tab20", linewidths=0.8)
+        ax.add_collection(lc)
+        title += f"; {len(bonds)} bonds in {len(np.unique(labels[labels >= 0]))} clusters (lines)"
+    ax.set_title(title, fontsize=8)
     ax.set_xlabel("x (mm)")
     ax.set_ylabel("y (mm)")
     ax.set_aspect("equal")

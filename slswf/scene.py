@@ -148,6 +148,16 @@ class Numerics(_Model):
     max_steps: Annotated[int, Field(gt=0)] = 5_000_000
 
 
+class Sintering(_Model):
+    """Bond formation (seed paper section 2.5): a bond forms between two particles in contact when
+    both are at or above material.sintering_temperature, their normal contact force is at most
+    critical_force and both speeds are at most critical_speed."""
+
+    critical_force: Annotated[float, Field(gt=0, allow_inf_nan=False)] = 1e-6  # N [A]; pour contacts carry ~1e-8 N
+    critical_speed: Annotated[float, _si("speed"), Field(gt=0, allow_inf_nan=False)] = 1e-2  # m/s [A]
+    bond_stiffness: Annotated[float | None, Field(gt=0, allow_inf_nan=False)] = None  # N/m; default: the contact kn
+
+
 class Output(_Model):
     dumps: bool = True  # LAMMPS dump every output interval (OVITO reads it)
 
@@ -161,6 +171,7 @@ class Scene(_Model):
     environment: Environment = Environment()
     effects: Effects = Effects()
     numerics: Numerics = Numerics()
+    sintering: Sintering = Sintering()
     output: Output = Output()
 
     @model_validator(mode="after")

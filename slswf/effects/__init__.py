@@ -1,7 +1,6 @@
 """The effect registry: one entry per effect, in the order their fragments appear in the deck."""
 from __future__ import annotations
 
-from ..errors import SceneError
 from ..scene import Scene
 from .base import Effect, Hook, Limit, StepState
 from .conduction import Conduction
@@ -10,16 +9,13 @@ from .laser import Laser, LaserSource
 from .mechanics import Mechanics, contact_law
 from .plate import Plate
 from .radiation import Radiation
+from .sintering import Sintering
 
-REGISTRY: dict[str, Effect] = {e.name: e for e in (Conduction(), Plate(), Laser(), Convection(), Radiation(), Mechanics())}
-NOT_YET = {"sintering": "bond formation (seed paper section 2.5) is not implemented yet"}
+REGISTRY: dict[str, Effect] = {e.name: e for e in (Conduction(), Plate(), Laser(), Convection(), Radiation(), Mechanics(), Sintering())}
 
 
 def enabled(scene: Scene) -> list[Effect]:
     """The effects a scene calls for, and nothing else."""
-    for name in scene.effects.enabled:
-        if name in NOT_YET:
-            raise SceneError(f"effects.{name}", NOT_YET[name] + "; set it to false")
     return [e for name, e in REGISTRY.items() if name in scene.effects.enabled]
 
 

@@ -49,6 +49,7 @@ class Effect:
     ledger_term: str | None = None  # summary.json energy field it fills (losses are positive)
     uses_contacts: bool = False  # needs the granular pair style
     uses_plate_wall: bool = False
+    requires_bonds: bool = False  # needs atom_style bpm/sphere
 
     def limit(self, model: "Model", dt_context: dict) -> list[Limit]:
         return []

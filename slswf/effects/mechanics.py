@@ -27,7 +27,10 @@ class Mechanics(Effect):
     uses_plate_wall = True
 
     def fragment(self, model) -> str:
-        return fragment("mechanics", length=fmt(model.scene.bed.length), width=fmt(model.scene.bed.width), **contact_law(model))
+        # BPM bonds carry orientations: their atoms need the BPM integrator
+        integrator = "nve/bpm/sphere" if model.scene.effects.sintering else "nve/sphere"
+        return fragment("mechanics", length=fmt(model.scene.bed.length), width=fmt(model.scene.bed.width),
+                        integrator=integrator, **contact_law(model))
 
     def limit(self, model, ctx) -> list[Limit]:
         kn = float(contact_law(model)["kn"])

@@ -61,6 +61,9 @@ class Runner:
         self.effects = enabled(model.scene)
         self.terms = ledger_terms(model)
         self.last_step: dict[str, int] = {}
+        self.sintering = model.scene.effects.sintering
+        self.bonds: list[tuple[int, int, float]] = []  # (id_i, id_j, time formed)
+        self._bonded: set[tuple[int, int]] = set()
         self.side: dict[str, float] = {}  # global side records (same on every rank), J
         self.lmp = None
 
@@ -145,6 +148,13 @@ class Runner:
                 version = str(lmp.version())
                 if rank == 0:
                     (case / "in.lammps").write_text(deck)
+                    if self.sintering:
+                        from ..bed import write_bpm_data
+
+                        b = model.bed
+                        top = float((b.xyz[:, 2] + b.radius).max())
+                        write_bpm_data(case / "bed.bpm.data", b.xyz, b.radius, b.density,
+                                       (model.scene.bed.length, model.scene.bed.width, top + 4 * float(b.radius.max())))
                 lmp.commands_string(deck)
                 self._initialise()
                 for e in self.effects:
@@ -167,6 +177,8 @@ class Runner:
                     if lmp.get_natoms() != n_total:
                         raise RunError(f"lost atoms: {n_total - lmp.get_natoms()} of {n_total} left the box")
                     t = (k + 1) * ts.steps_per_output * ts.dt
+                    if self.sintering:
+                        self._sinter(t)
                     row = self._ledger_row(t)
                     rows_ledger.append(row)
                     if bar is not None:
@@ -186,6 +198,8 @@ class Runner:
         wall = time.perf_counter() - t_wall
         if rank == 0:
             pd.DataFrame(rows_ledger, columns=LEDGER_COLUMNS).to_csv(case / "ledger.csv", index=False)
+            if self.sintering:
+                pd.DataFrame(self.bonds, columns=["id_i", "id_j", "time_s"]).to_csv(case / "bonds.csv", index=False)
             t_fused = per_atom["d_tfused"]
             pd.DataFrame({
                 "id": np.arange(1, model.bed.n + 1), "x_m": xyz[:, 0], "y_m": xyz[:, 1], "z_m": xyz[:, 2],
@@ -196,11 +210,26 @@ class Runner:
         return {"wall_time_s": wall, "steps": ts.steps, "timestep_s": ts.dt, "particles": model.bed.n,
                 "ranks": ranks, "rank": rank, "engine_version": version}
 
+    def _sinter(self, t: float) -> None:
+        """Create the bonds the paper's criteria allow now (every rank: same gathered data, same commands)."""
+        from ..effects.sintering import new_bonds
+
+        xyz = np.ctypeslib.as_array(self.lmp.gather_atoms("x", 1, 3)).reshape(-1, 3)
+        vel = np.ctypeslib.as_array(self.lmp.gather_atoms("v", 1, 3)).reshape(-1, 3)
+        pairs = new_bonds(self.model, xyz, vel, self._gather("temperature"), self._bonded)
+        for n, (i, j) in enumerate(pairs):
+            special = "yes" if n == len(pairs) - 1 else "no"  # rebuild the special lists once
+            self.lmp.command(f"create_bonds single/bond 1 {i + 1} {j + 1} special {special}")
+            self._bonded.add((i, j))
+            self.bonds.append((i + 1, j + 1, t))
+
     def _initialise(self) -> None:
         """Per-particle start values on this rank's atoms (the deck set the uniform preheat)."""
         lmp, model = self.lmp, self.model
         nlocal = lmp.extract_setting("nlocal")
         rows = np.asarray(lmp.numpy.extract_atom("id")[:nlocal]) - 1
+        if model.initial_velocity is not None:
+            lmp.numpy.extract_atom("v")[:nlocal] = np.asarray(model.initial_velocity, float)[rows]
         t0 = model.t_initial[rows]
         self._prop("temperature", nlocal)[:] = t0
         self._prop("d_tpeak", nlocal)[:] = t0
