@@ -18,7 +18,7 @@ BAD = [
     (["--set", "effects.latent_heat=true"], "effects.latent_heat"),
     (["--set", "material.colour=1"], "material.colour"),
     (["--set", "numerics.timestep=5e-4"], "numerics.timestep"),
-    (["--set", "effects.sintering=true"], "effects.sintering"),
+    (["--set", "sintering.critical_force=-1"], "sintering.critical_force"),
     (["--set", 'name="x; shell rm -rf /"'], "name"),
     (["--set", "material.absorptivity=1.5"], "material.absorptivity"),
 ]
