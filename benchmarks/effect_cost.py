@@ -15,7 +15,9 @@ def main():
     variants = [("default (thermal, all five)", [])]
     variants += [(f"without {e}", [f"effects.{e}=false"]) for e in EFFECTS]
     variants += [("with mechanics", ["effects.mechanics=true"])]
+    variants += [("with mechanics and sintering", ["effects.mechanics=true", "effects.sintering=true"])]
     rows = []
+    case.run(scene.load(None), OUT / "effects-warmup")  # the first LAMMPS instance of a process pays its loading
     for label, ov in variants:
         s = scene.load(None, ov)
         summ = case.run(s, OUT / f"effects-{label.replace(' ', '_').replace('(', '').replace(')', '').replace(',', '')}")
