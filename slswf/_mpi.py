@@ -57,16 +57,25 @@ def mpiexec_path() -> Path | None:
 _MPICH_COMM_WORLD = 0x44000000  # MPI_COMM_WORLD in the MPICH ABI (the mpich wheel)
 
 
-def world_size() -> int:
+def _launcher_int(names: tuple[str, ...], default: int) -> int:
+    """An integer the MPI launcher (hydra, Open MPI, srun) put in the environment."""
     import os
 
-    for var in ("PMI_SIZE", "OMPI_COMM_WORLD_SIZE", "SLURM_NTASKS"):
-        if var in os.environ:
-            try:
-                return int(os.environ[var])
-            except ValueError:
-                pass
-    return 1
+    for var in names:
+        try:
+            return int(os.environ[var])
+        except (KeyError, ValueError):
+            continue
+    return default
+
+
+def world_size() -> int:
+    return _launcher_int(("PMI_SIZE", "OMPI_COMM_WORLD_SIZE", "SLURM_NTASKS"), 1)
+
+
+def mpi_rank() -> int:
+    """This process's rank, known before LAMMPS starts (0 when not under MPI)."""
+    return _launcher_int(("PMI_RANK", "OMPI_COMM_WORLD_RANK", "SLURM_PROCID", "PMIX_RANK"), 0)
 
 
 def barrier() -> None:

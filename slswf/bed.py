@@ -13,7 +13,6 @@ import os
 import shutil
 import tempfile
 from dataclasses import dataclass, field
-from importlib import resources
 from pathlib import Path
 
 import numpy as np
@@ -180,7 +179,9 @@ def pour_parameters(scene: Scene, radii: np.ndarray) -> dict[str, float]:
 
 
 def pour_deck(scene: Scene, pour: dict[str, float]) -> str:
-    template = resources.files("slswf.lammps_inputs").joinpath("bed.lmp").read_text()
+    from .datafiles import read
+
+    template = read("lammps_inputs", "bed.lmp")
     return template.format(
         skin=fmt(pour["skin"]), kn=fmt(pour["kn"]), kt=fmt(pour["kt"]),
         restitution=fmt(pour["restitution"]), friction=fmt(pour["friction"]),

@@ -1,7 +1,6 @@
 """One case from scene to case folder: validate, bed, time step, run, analyse, report."""
 from __future__ import annotations
 
-import json
 import shutil
 import traceback
 from pathlib import Path
@@ -10,7 +9,7 @@ from . import __version__
 from . import bed as bed_mod
 from .analysis import Case
 from .casefolder import SUMMARY, atomic_write, failed_summary, write_json
-from .errors import RunError, SceneError
+from .errors import RunError
 from .model import Model
 from .scene import Scene
 from .stability import Timestep, choose
@@ -33,9 +32,8 @@ def run(scene: Scene, out: Path, bed: bed_mod.BedData | None = None, progress: b
     """Run a case into `out` and return its summary. Bad input raises SceneError before `out` exists
     or is touched; a failed run leaves a summary with status "failed". Under MPI every rank calls
     this; rank 0 alone writes files."""
-    from ._mpi import barrier
+    from ._mpi import barrier, mpi_rank
     from .engines import runner_class
-    from .engines.lammps_engine import mpi_rank
 
     Runner = runner_class(engine)
 
@@ -108,7 +106,3 @@ def summarise(out: Path, info: dict, version: str, model: Model, ts: Timestep, e
         summary["sintering"] = sint
     summary["figures"] = [str(p.relative_to(out)) for p in report.case_figures(case, series)]
     return summary
-
-
-def load_summary(out: Path) -> dict:
-    return json.loads((Path(out) / SUMMARY).read_text())

@@ -50,11 +50,6 @@ def read_summary(case: Path) -> dict | None:
         return None
 
 
-def is_finished(case: Path) -> bool:
-    s = read_summary(case)
-    return bool(s) and s.get("status") == "ok"
-
-
 def failed_summary(error: str, **fields: Any) -> dict:
     from . import __version__
 

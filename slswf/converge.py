@@ -4,7 +4,6 @@ Each rung is a full case; errors are taken against the finest rung (the last val
 smallest time step of the default ladder). Writes `converge.csv` and `error_vs_cost.png`."""
 from __future__ import annotations
 
-import math
 from pathlib import Path
 
 import pandas as pd

@@ -4,7 +4,6 @@ identifiers reach a deck (a LAMMPS deck can run shell commands)."""
 from __future__ import annotations
 
 import math
-from importlib import resources
 from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
@@ -21,7 +20,9 @@ def fmt(x: float) -> str:
 
 
 def _template(name: str) -> str:
-    return resources.files("slswf.lammps_inputs").joinpath(name).read_text()
+    from .datafiles import read
+
+    return read("lammps_inputs", name)
 
 
 def effects_block(model: "Model") -> str:

@@ -7,7 +7,6 @@ from __future__ import annotations
 import copy
 import math
 import tomllib
-from importlib import resources
 from pathlib import Path
 from typing import Annotated, Any, Literal, Union
 
@@ -311,7 +310,9 @@ def from_dict(raw: dict[str, Any], overrides: list[str] | None = None) -> Scene:
 
 
 def builtin_scene_path() -> Path:
-    return Path(str(resources.files("slswf.examples").joinpath("pa12_table1.toml")))
+    from .datafiles import folder
+
+    return folder("examples") / "pa12_table1.toml"
 
 
 def load(path: str | Path | None = None, overrides: list[str] | None = None) -> Scene:

@@ -2,7 +2,6 @@
 against LAMMPS on the same bed. LIGGGHTS tests skip where the `liggghts` binary is absent."""
 from __future__ import annotations
 
-import math
 import shutil
 
 import numpy as np

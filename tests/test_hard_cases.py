@@ -12,7 +12,7 @@ from hypothesis import strategies as st
 from slswf import bed as bed_mod
 from slswf import case
 from slswf.errors import SceneError, StabilityError
-from slswf.stability import choose, limits, temperature_bounds
+from slswf.stability import limits, temperature_bounds
 
 from .conftest import effects, make_scene
 
@@ -105,7 +105,7 @@ def test_step_at_nine_tenths_of_the_limit_cools_monotonically(tmp_path):
                     effects=effects("conduction", "plate"),
                     numerics={"timestep": 0.9 * lim, "output_interval": 0.9 * lim, "cooldown": 40 * lim})
     summary, model, ledger, parts = finish(s2, tmp_path, bed=b, t0=t0)
-    tmax, tmin = ledger["max_temperature_K"].to_numpy(), None
+    tmax = ledger["max_temperature_K"].to_numpy()
     assert np.all(np.diff(tmax) <= 1e-9)  # hottest never hotter
     assert parts["final_temperature_K"].min() >= 446.15 - 1e-9  # coldest never colder
     assert summary["energy"]["balance_error"] < 1e-9

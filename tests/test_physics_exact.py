@@ -10,7 +10,7 @@ from scipy.optimize import brentq
 
 from slswf import case
 from slswf.casefolder import read_summary
-from slswf.model import SIGMA_SB, Model
+from slswf.model import SIGMA_SB
 
 from .conftest import effects, make_scene, sphere_capacity
 

@@ -4,7 +4,6 @@ where LAMMPS cannot express it, a per-step hook run through `fix external`."""
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from importlib import resources
 from typing import TYPE_CHECKING, Callable
 
 import numpy as np
@@ -39,7 +38,9 @@ Hook = Callable[[StepState], np.ndarray]
 
 def fragment(name: str, **values: str) -> str:
     """The effect's LAMMPS fragment from fixes/<name>.lmp, filled with validated, formatted values."""
-    text = resources.files("slswf.fixes").joinpath(f"{name}.lmp").read_text()
+    from ..datafiles import read
+
+    text = read("fixes", f"{name}.lmp")
     return text.format(**values).rstrip() + "\n"
 
 

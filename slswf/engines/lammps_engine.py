@@ -32,17 +32,6 @@ LOSSES = ("convection_J", "radiation_J", "plate_J")  # reported as heat leaving 
 BAD_NONFINITE, BAD_LOW, BAD_HIGH = 1.0, 2.0, 3.0
 
 
-def mpi_rank() -> int:
-    """This process's rank from the launcher's environment (0 when not under MPI)."""
-    for var in ("PMI_RANK", "OMPI_COMM_WORLD_RANK", "SLURM_PROCID", "PMIX_RANK"):
-        if var in os.environ:
-            try:
-                return int(os.environ[var])
-            except ValueError:
-                pass
-    return 0
-
-
 @contextmanager
 def working_directory(path: Path):
     old = os.getcwd()

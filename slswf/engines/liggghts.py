@@ -25,7 +25,6 @@ import os
 import shutil
 import subprocess
 import time
-from importlib import resources
 from pathlib import Path
 
 import numpy as np
@@ -131,7 +130,9 @@ def deck(model: Model, ts: Timestep) -> str:
         ledger.append(f"fix             energy all ave/time 1 {ts.steps_per_output} {ts.steps_per_output} "
                       + " ".join(f"c_r{k}" for k in range(len(terms))) + " ave running")
     plate = "fix             gplate all property/atom gplate scalar yes no no 0" if "plate" in eff else ""
-    text = resources.files("slswf.lammps_inputs").joinpath("liggghts_run.lmp").read_text()
+    from ..datafiles import read
+
+    text = read("lammps_inputs", "liggghts_run.lmp")
     k_contact = model.k_contact if "conduction" in eff else 0.0
     ratio = lens_ratio(model)
     return text.format(

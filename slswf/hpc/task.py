@@ -23,7 +23,7 @@ def run_case(folder: Path) -> dict:
     from .. import case
     from .. import scene as scene_mod
     from ..casefolder import failed_summary, write_json
-    from ..engines.lammps_engine import mpi_rank
+    from .._mpi import mpi_rank
 
     try:
         s = scene_mod.load(folder / "scene.toml")
