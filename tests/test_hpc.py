@@ -190,3 +190,16 @@ def test_two_ranks_give_the_result_of_one(tmp_path):
     assert b["energy"]["stored_J"] == pytest.approx(a["energy"]["stored_J"], rel=1e-9)
     ta, tb = pd.read_csv(tmp_path / "one" / "particles.csv"), pd.read_csv(two / "particles.csv")
     assert (tb["peak_temperature_K"] - ta["peak_temperature_K"]).abs().max() < 1e-9 * ta["peak_temperature_K"].max()
+
+
+@needs_slurm
+@pytest.mark.slow
+def test_real_slurm_case_on_two_ranks(tmp_path):
+    batch = tmp_path / "b2"
+    res = CliRunner().invoke(main, ["sweep", "--scheduler", "slurm", "--ranks", "2", "--quiet", "--out", str(batch),
+                                    "--power", "5", "--speed", "1", *SMALL])
+    assert res.exit_code == 0 and "submitted job" in res.output, res.output + res.stderr
+    rows = _wait(batch)
+    assert [r["state"] for r in rows] == ["ok"], rows
+    summary = json.loads((batch / rows[0]["case"] / "summary.json").read_text())
+    assert summary["ranks"] == 2

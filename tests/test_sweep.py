@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import pandas as pd
+import pytest
 from click.testing import CliRunner
 
 from slswf import sweep as sweep_mod
@@ -81,3 +82,35 @@ def test_parallel_sweep_over_two_processes(tmp_path):
                                     "--speed", "1", *sum((["--set", b] for b in BASE), [])])
     assert res.exit_code == 0, res.output + res.stderr
     assert (pd.read_csv(tmp_path / "sweep.csv")["status"] == "ok").all()
+
+
+@pytest.mark.slow
+def test_sweep_killed_mid_run_then_rerun_completes(tmp_path):
+    """SIGKILL the sweep once its first case has finished; the rerun skips that case, redoes the
+    rest and leaves a complete, uncorrupted table."""
+    import os
+    import shutil
+    import signal
+    import subprocess
+    import sys
+    import time
+    from pathlib import Path
+
+    slswf = shutil.which("slswf", path=str(Path(sys.executable).parent)) or "slswf"
+    args = [slswf, "sweep", "--quiet", "--jobs", "1", "--out", str(tmp_path), "--power", "2,3,4,5", "--speed", "1",
+            *sum((["--set", b] for b in BASE), [])]
+    proc = subprocess.Popen(args, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+    t0 = time.time()
+    while time.time() - t0 < 300 and len(list(tmp_path.glob("*/summary.json"))) < 1:
+        time.sleep(0.05)
+    os.killpg(proc.pid, signal.SIGKILL)
+    proc.wait()
+    done = {p.parent.name: p.stat().st_mtime_ns for p in tmp_path.glob("*/summary.json")}
+    assert 1 <= len(done) < 4, "kill the sweep while it is running"
+    assert not (tmp_path / "sweep.csv").exists() or len(pd.read_csv(tmp_path / "sweep.csv")) == 4
+    res = subprocess.run(args, capture_output=True, text=True, timeout=600)
+    assert res.returncode == 0, res.stderr
+    table = pd.read_csv(tmp_path / "sweep.csv")
+    assert len(table) == 4 and (table["status"] == "ok").all()
+    for name, stamp in done.items():  # finished cases were not rerun
+        assert (tmp_path / name / "summary.json").stat().st_mtime_ns == stamp
