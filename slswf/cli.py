@@ -162,6 +162,14 @@ def _batch(path):
 
 @main.command()
 @click.argument("batch_dir", type=click.Path(file_okay=False))
+def submit(batch_dir):
+    """Submit a batch folder written with `sweep --scheduler slurm --dry-run` (its submit.sh)."""
+    slurm = _batch(batch_dir)
+    click.echo(f"submitted job {slurm.submit(Path(batch_dir))}")
+
+
+@main.command()
+@click.argument("batch_dir", type=click.Path(file_okay=False))
 def status(batch_dir):
     """Per-case state of a Slurm batch: ok, failed, PENDING, RUNNING or missing. Exit 0 when all ok."""
     slurm = _batch(batch_dir)
@@ -257,8 +265,11 @@ def check(scene, overrides):
                f"bed conductivity (mean field) {model.effective_conductivity():.3g} W/(m K)")
     click.echo("# time-step limits")
     click.echo("\n".join("# " + ln for ln in stability.table(ts).splitlines()))
-    per_step = 0.25e-6 * model.bed.n + 60e-6 * (1 + len(s.effects.enabled))  # measured: LAMMPS + callbacks
-    click.echo(f"# estimated cost: {model.bed.n * ts.steps:.3g} particle-steps, about {per_step * ts.steps:.2g} s wall on one core")
+    # measured on the 2-core development machine (README "What accuracy costs"): per step LAMMPS
+    # plus slswf's callbacks, per output the segment set-up, dump and ledger
+    n, outputs = model.bed.n, ts.steps // ts.steps_per_output
+    wall = ts.steps * (0.3e-3 + 0.55e-6 * n) + outputs * (2.5e-3 + 1.0e-6 * n)
+    click.echo(f"# estimated cost: {n * ts.steps:.3g} particle-steps in {outputs} outputs, about {wall:.2g} s wall on one core")
 
 
 if __name__ == "__main__":

@@ -115,3 +115,19 @@ def test_scene_name_never_reaches_a_command():
     text = deck_for(small())
     name_lines = [ln for ln in text.splitlines() if "pa12-table1" in ln]
     assert name_lines and all(ln.startswith("#") for ln in name_lines)
+
+
+def test_golden_liggghts_deck():
+    """The LIGGGHTS deck of the example scene on the lattice bed (no LIGGGHTS needed to write it)."""
+    from slswf.engines.liggghts import deck as liggghts_deck
+
+    s = scene_mod.load(EXAMPLES / "pa12_table1.toml", ["bed.length=0.6e-3", "bed.width=0.4e-3", "bed.thickness=0.2e-3",
+                                                       "laser.path=[[0.5e-3, 0.2e-3], [0.1e-3, 0.2e-3]]"])
+    m = Model(s, lattice_bed(s))
+    text, terms = liggghts_deck(m, choose(m))
+    text = text.replace(f"slswf {__import__('slswf').__version__}", "slswf GOLDEN")
+    assert terms == ["laser_absorbed_J", "convection_J", "radiation_J", "plate_J"]
+    golden = GOLDEN / "pa12_table1.liggghts"
+    if os.environ.get("SLSWF_UPDATE_GOLDEN"):
+        golden.write_text(text)
+    assert text == golden.read_text()

@@ -143,8 +143,8 @@ def test_real_slurm_two_by_two_with_a_failing_case(tmp_path):
     good = victim.read_bytes()
     victim.write_text("not a data file\n")  # this case must fail on the compute node
     t0 = time.time()
-    res = run(main, ["resubmit", str(batch)])  # a dry-run batch: every case is missing, so all go
-    assert res.exit_code == 0 and "cases 0,1,2,3" in res.output, res.output
+    res = run(main, ["submit", str(batch)])  # the dry-run batch's own submit.sh
+    assert res.exit_code == 0 and "submitted job" in res.output, res.output
     rows = _wait(batch)
     t_first = time.time() - t0
     states = {r["index"]: r["state"] for r in rows}
