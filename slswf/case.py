@@ -59,7 +59,7 @@ def run(scene: Scene, out: Path, bed: bed_mod.BedData | None = None, progress: b
         write_json(out / "run.json", {**info, "engine": engine, "engine_version": info["engine_version"],
                                        "limits": [l.__dict__ for l in ts.limits]})
         summary = summarise(out, info, info["engine_version"], model, ts, engine)
-    except (RunError, Exception) as e:  # a failed case is recorded, never half-reported
+    except Exception as e:  # a failed case is recorded, never half-reported
         if not root:
             barrier()
             return {"status": "worker", "error": str(e)}

@@ -61,7 +61,7 @@ class Model:
         """
         m = self.scene.material
         a = self.contact_radius_lammps
-        if len(a) == 0 or m.conductivity is None:
+        if len(a) == 0 or m.conductivity is None or m.contact_radius_ratio is None:
             return 0.0
         pairs = self.pairs
         ri, rj = self.bed.radius[pairs[:, 0]], self.bed.radius[pairs[:, 1]]
@@ -83,10 +83,9 @@ class Model:
         m = self.scene.material
         a = self.plate_contact_radius
         on = a > 0
-        if not on.any() or m.conductivity is None:
+        if not on.any() or m.conductivity is None or m.contact_radius_ratio is None:
             return 0.0
-        ratio = m.contact_radius_ratio if m.contact_radius_ratio is not None else 1.0
-        return m.conductivity * ratio * float(np.mean(self.bed.radius[on])) / float(np.mean(a[on]))
+        return m.conductivity * m.contact_radius_ratio * float(np.mean(self.bed.radius[on])) / float(np.mean(a[on]))
 
     @cached_property
     def plate_conductance(self) -> np.ndarray:

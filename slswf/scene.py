@@ -195,16 +195,6 @@ class Scene(_Model):
         return "# resolved scene written by slswf (SI units)\n" + tomli_w.dumps(self.to_dict())
 
 
-# The fields each effect needs, checked when the effect is on (DESIGN.md principle 2).
-REQUIRED_BY_EFFECT: dict[str, tuple[str, ...]] = {
-    "conduction": ("material.conductivity", "material.contact_radius_ratio"),
-    "laser": ("material.absorptivity",),
-    "convection": ("environment.convection_coefficient",),
-    "radiation": ("material.emissivity",),
-    "plate": ("material.conductivity",),
-}
-
-
 def _drop_none(d: Any) -> Any:
     if isinstance(d, dict):
         return {k: _drop_none(v) for k, v in d.items() if v is not None}
@@ -227,13 +217,16 @@ def _fill_material(raw: dict[str, Any]) -> None:
 
 
 def _check_required(raw: dict[str, Any]) -> None:
+    """Each enabled effect's declared fields (effects registry, DESIGN.md principle 2) must be given."""
+    from .effects import REGISTRY  # late: the effects module imports this one
+
     effects = raw.get("effects", {}) or {}
     if not isinstance(effects, dict):
         return  # the validator reports the type error
-    for eff, fields in REQUIRED_BY_EFFECT.items():
+    for eff, effect in REGISTRY.items():
         if not effects.get(eff, Effects.model_fields[eff].default):
             continue
-        for f in fields:
+        for f in effect.requires:
             table, key = f.split(".")
             sect = raw.get(table, {})
             if isinstance(sect, dict) and sect.get(key) is None and key not in _DEFAULTED.get(table, ()):

@@ -9,7 +9,7 @@ from .base import Effect, Limit, StepState, fragment
 
 class Plate(Effect):
     name = "plate"
-    requires = ("material.conductivity",)
+    requires = ("material.conductivity", "material.contact_radius_ratio")
     ledger_term = "plate_J"
     uses_plate_wall = True
 

@@ -162,7 +162,7 @@ class Runner:
                         lmp.command(f"run {ts.steps_per_output}" + (" pre no post no" if k else ""))
                     except Exception as e:  # LAMMPS errors: lost atoms, bad input it found itself
                         raise RunError(f"LAMMPS stopped: {str(e).splitlines()[0]}") from None
-                    self._check(ts.steps_per_output * (k + 1) if lmp.extract_compute("bad", 0, 0) > 0 else None)
+                    self._check(ts.steps_per_output * (k + 1))
                     if lmp.get_natoms() != n_total:
                         raise RunError(f"lost atoms: {n_total - lmp.get_natoms()} of {n_total} left the box")
                     t = (k + 1) * ts.steps_per_output * ts.dt
@@ -178,7 +178,7 @@ class Runner:
                 # the last temperatures are seen by no further callback
                 nlocal = lmp.extract_setting("nlocal")
                 self._observe(self._prop("temperature", nlocal), nlocal, ts.steps * ts.dt, 1e-6 * max(1.0, abs(self.high)))
-                self._check(ts.steps if lmp.extract_compute("bad", 0, 0) > 0 else None)
+                self._check(ts.steps)
                 per_atom = {name: self._gather(name) for name in ("temperature", "d_tpeak", "d_tpeak_time", "d_tfused")}
                 xyz = np.ctypeslib.as_array(lmp.gather_atoms("x", 1, 3)).reshape(-1, 3).copy()
             finally:
@@ -231,9 +231,9 @@ class Runner:
             return np.ctypeslib.as_array(lmp.gather(name, 1, 1)).copy()
         return np.ctypeslib.as_array(lmp.gather_atoms(name, 1, 1)).copy()
 
-    def _check(self, step: int | None) -> None:
-        """Raise the guard's error (collective: every rank gathers the flags)."""
-        if step is None:
+    def _check(self, step: int) -> None:
+        """Raise the guard's error if any particle was flagged (collective: every rank takes part)."""
+        if self.lmp.extract_compute("bad", 0, 0) <= 0:
             return
         bad, temp = self._gather("d_bad"), self._gather("temperature")
         i = int(np.flatnonzero(bad > 0)[0])
