@@ -103,7 +103,8 @@ def fused_region(case: Case, out: Path, ax=None) -> Path | None:
     pk = case.particles["peak_temperature_K"].to_numpy()
     own = case.owner
     peak_img = np.where(own >= 0, pk[np.maximum(own, 0)], np.nan) - 273.15
-    ax.imshow(peak_img.T, origin="lower", extent=extent, cmap="magma", interpolation="nearest")
+    im = ax.imshow(peak_img.T, origin="lower", extent=extent, cmap="magma", interpolation="nearest")
+    ax.figure.colorbar(im, ax=ax, label="peak temperature (°C)", shrink=0.8)
     if img.any():
         ax.contour(img.T.astype(float), levels=[0.5], colors="red", linewidths=1.2, extent=extent, origin="lower")
     f = case.fused()
