@@ -121,33 +121,28 @@ def initial_positions(scene: Scene, radii: np.ndarray, rng: np.random.Generator)
     return xyz, (nz + 2) * s
 
 
-def write_data(path: Path, xyz: np.ndarray, radius: np.ndarray, density: float, box: tuple[float, float, float]) -> None:
-    lines = [
-        "slswf bed (atom_style sphere: id type diameter density x y z)",
-        "",
-        f"{len(radius)} atoms",
-        "1 atom types",
-        "",
-        f"0.0 {fmt(box[0])} xlo xhi",
-        f"0.0 {fmt(box[1])} ylo yhi",
-        f"0.0 {fmt(box[2])} zlo zhi",
-        "",
-        "Atoms # sphere",
-        "",
-    ]
-    lines += [f"{i + 1} 1 {2 * r:.17g} {density:.17g} {x:.17g} {y:.17g} {z:.17g}" for i, (r, (x, y, z)) in enumerate(zip(radius, xyz))]
-    path.write_text("\n".join(lines) + "\n")
+# atom style -> (header note, Atoms line tag, extra header lines, per-atom columns before "type")
+_DATA_STYLES = {
+    "sphere": ("atom_style sphere: id type diameter density x y z", "Atoms # sphere", [], False),
+    "bpm/sphere": ("atom_style bpm/sphere, for sintering bonds: id molecule type diameter density x y z",
+                   "Atoms # bpm/sphere", ["1 bond types"], True),
+    "granular": ("LIGGGHTS atom_style granular: id type diameter density x y z", "Atoms", [], False),
+}
 
 
-def write_bpm_data(path: Path, xyz: np.ndarray, radius: np.ndarray, density: float, box: tuple[float, float, float]) -> None:
-    """The bed for atom_style bpm/sphere (sintering bonds): id molecule type diameter density x y z."""
-    lines = [
-        "slswf bed (atom_style bpm/sphere: id molecule type diameter density x y z)", "",
-        f"{len(radius)} atoms", "1 atom types", "1 bond types", "",
-        f"0.0 {fmt(box[0])} xlo xhi", f"0.0 {fmt(box[1])} ylo yhi", f"0.0 {fmt(box[2])} zlo zhi", "",
-        "Atoms # bpm/sphere", "",
-    ]
-    lines += [f"{i + 1} {i + 1} 1 {2 * r:.17g} {density:.17g} {x:.17g} {y:.17g} {z:.17g}" for i, (r, (x, y, z)) in enumerate(zip(radius, xyz))]
+def data_box(length: float, width: float, xyz: np.ndarray, radius: np.ndarray) -> tuple[float, float, float]:
+    """The box of a bed's data file: the bed's footprint, and head room of 4 radii above the top."""
+    return length, width, float((xyz[:, 2] + radius).max() + 4 * radius.max())
+
+
+def write_data(path: Path, xyz: np.ndarray, radius: np.ndarray, density: float, box: tuple[float, float, float],
+               style: str = "sphere") -> None:
+    """A LAMMPS (or LIGGGHTS) data file of the bed in the given atom style."""
+    note, atoms, extra, molecule = _DATA_STYLES[style]
+    lines = [f"slswf bed ({note})", "", f"{len(radius)} atoms", "1 atom types", *extra, "",
+             f"0.0 {fmt(box[0])} xlo xhi", f"0.0 {fmt(box[1])} ylo yhi", f"0.0 {fmt(box[2])} zlo zhi", "", atoms, ""]
+    lines += [f"{i + 1} {f'{i + 1} ' if molecule else ''}1 {2 * r:.17g} {density:.17g} {x:.17g} {y:.17g} {z:.17g}"
+              for i, (r, (x, y, z)) in enumerate(zip(radius, xyz))]
     path.write_text("\n".join(lines) + "\n")
 
 
@@ -240,8 +235,7 @@ def _pour(scene: Scene, work: Path, progress: bool) -> dict:
     xyz, radius = x[order], rr[order]
     if n_now != len(radii):
         raise RuntimeError(f"bed pour lost atoms: {len(radii) - n_now}")
-    top = float((xyz[:, 2] + radius).max())
-    write_data(work / "bed.data", xyz, radius, scene.material.density, (scene.bed.length, scene.bed.width, top + 4 * float(radius.max())))
+    write_data(work / "bed.data", xyz, radius, scene.material.density, data_box(scene.bed.length, scene.bed.width, xyz, radius))
     return {"pour": pour, "settled": settled, "settle_time_s": t, "v_rest_m_s": v_rest}
 
 
@@ -330,8 +324,7 @@ def from_arrays(xyz: np.ndarray, radius: np.ndarray, density: float, folder: Pat
     bed.info = {"pour": None, "stats": {"particles": bed.n}}
     if folder is not None:
         folder.mkdir(parents=True, exist_ok=True)
-        top = float((bed.xyz[:, 2] + bed.radius).max())
-        box = (float((bed.xyz[:, 0] + bed.radius).max()), float((bed.xyz[:, 1] + bed.radius).max()), top + 4 * float(bed.radius.max()))
+        box = data_box(float((bed.xyz[:, 0] + bed.radius).max()), float((bed.xyz[:, 1] + bed.radius).max()), bed.xyz, bed.radius)
         write_data(folder / "bed.data", bed.xyz, bed.radius, density, box)
         (folder / "bed.json").write_text(json.dumps(bed.info))
         bed.folder = folder

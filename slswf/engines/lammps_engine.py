@@ -138,12 +138,11 @@ class Runner:
                 if rank == 0:
                     (case / "in.lammps").write_text(deck)
                     if self.sintering:
-                        from ..bed import write_bpm_data
+                        from ..bed import data_box, write_data
 
                         b = model.bed
-                        top = float((b.xyz[:, 2] + b.radius).max())
-                        write_bpm_data(case / "bed.bpm.data", b.xyz, b.radius, b.density,
-                                       (model.scene.bed.length, model.scene.bed.width, top + 4 * float(b.radius.max())))
+                        write_data(case / "bed.bpm.data", b.xyz, b.radius, b.density,
+                                   data_box(model.scene.bed.length, model.scene.bed.width, b.xyz, b.radius), style="bpm/sphere")
                 lmp.commands_string(deck)
                 self._initialise()
                 for e in self.effects:

@@ -35,7 +35,7 @@ from ..deck import fmt
 from ..errors import RunError, SceneError
 from ..model import SIGMA_SB, Model
 from ..stability import Timestep
-from .lammps_engine import LEDGER_COLUMNS
+from .lammps_engine import LEDGER_COLUMNS, LOSSES
 
 ENGINE = "liggghts"
 BINARY = "liggghts"
@@ -146,12 +146,11 @@ def deck(model: Model, ts: Timestep) -> str:
 
 
 def write_inputs(model: Model, folder: Path) -> None:
+    from ..bed import data_box, write_data
+
     b = model.bed
-    box = (model.scene.bed.length, model.scene.bed.width, float((b.xyz[:, 2] + b.radius).max() + 4 * b.radius.max()))
-    lines = ["slswf bed for LIGGGHTS (atom_style granular: id type diameter density x y z)", "", f"{b.n} atoms", "1 atom types", "",
-             f"0.0 {fmt(box[0])} xlo xhi", f"0.0 {fmt(box[1])} ylo yhi", f"0.0 {fmt(box[2])} zlo zhi", "", "Atoms", ""]
-    lines += [f"{i + 1} 1 {2 * r:.17g} {b.density:.17g} {x:.17g} {y:.17g} {z:.17g}" for i, (r, (x, y, z)) in enumerate(zip(b.radius, b.xyz))]
-    (folder / "bed.liggghts.data").write_text("\n".join(lines) + "\n")
+    write_data(folder / "bed.liggghts.data", b.xyz, b.radius, b.density,
+               data_box(model.scene.bed.length, model.scene.bed.width, b.xyz, b.radius), style="granular")
     mom = exposure_moments(model)
     g = model.plate_conductance
     out = []
@@ -236,7 +235,7 @@ class LiggghtsRunner:
             row.update({"time_s": step * ts.dt, "max_temperature_K": tmax, "mean_temperature_K": tmean, "stored_J": stored})
             for term, avg in zip(terms, r[4:]):
                 energy = avg * (step + 1) * ts.dt  # running mean over the samples at steps 0..step
-                row[term] = -energy if term in ("convection_J", "radiation_J", "plate_J") else energy
+                row[term] = -energy if term in LOSSES else energy
             ledger.append(row)
         pd.DataFrame(ledger, columns=LEDGER_COLUMNS).to_csv(case / "ledger.csv", index=False)
         frames = read_frames(case / "dump.liggghts")
