@@ -21,6 +21,18 @@ def _fail(e: SceneError) -> None:
     sys.exit(2)
 
 
+def _prepare(scene_path, overrides, progress: bool = False):
+    """Scene, model and time step, or exit 2 naming the field (bad input or an unstable step)."""
+    from . import case
+
+    s = _load(scene_path, overrides)
+    try:
+        model, ts = case.prepare(s, progress=progress)
+    except SceneError as e:
+        _fail(e)
+    return s, model, ts
+
+
 def _load(scene_path, overrides):
     from . import scene
 
@@ -52,13 +64,9 @@ def run(scene, out, overrides, engine, quiet):
     """Run one case and write its case folder (summary.json, timeseries.csv, dumps, figures)."""
     from . import case
 
-    s = _load(scene, overrides)
-    try:
-        prepared = case.prepare(s, progress=not quiet)
-    except SceneError as e:
-        _fail(e)
+    s, model, ts = _prepare(scene, overrides, progress=not quiet)
     out = Path(out or Path("runs") / s.name)
-    summary = case.run(s, out, progress=not quiet, prepared=prepared, engine=engine)
+    summary = case.run(s, out, progress=not quiet, prepared=(model, ts), engine=engine)
     if summary["status"] != "ok":
         click.echo(f"case failed: {summary['error']}", err=True)
         sys.exit(1)
@@ -234,14 +242,9 @@ def compare(scene, engines, out, overrides, quiet):
 @SET_OPT
 def deck(scene, overrides):
     """Print the heating run's LAMMPS deck for SCENE (builds or reuses the cached bed)."""
-    from . import case
     from .deck import run_deck
 
-    s = _load(scene, overrides)
-    try:
-        model, ts = case.prepare(s)
-    except SceneError as e:
-        _fail(e)
+    _, model, ts = _prepare(scene, overrides)
     click.echo(run_deck(model, ts, __version__), nl=False)
 
 
@@ -250,13 +253,9 @@ def deck(scene, overrides):
 @SET_OPT
 def check(scene, overrides):
     """Validate SCENE and print the resolved scene, effects, time-step limits and an estimate of cost."""
-    from . import case, stability
+    from . import stability
 
-    s = _load(scene, overrides)
-    try:
-        model, ts = case.prepare(s)
-    except SceneError as e:
-        _fail(e)
+    s, model, ts = _prepare(scene, overrides)
     st = model.bed.info.get("stats", {})
     click.echo(s.to_toml())
     click.echo(f"# effects enabled: {', '.join(s.effects.enabled)}")
