@@ -38,10 +38,12 @@ class Frame:
 
 def read_dump(path: Path, dt: float) -> list[Frame]:
     """Frames of a LAMMPS dump with a temperature column, via MDAnalysis' DumpReader."""
-    import MDAnalysis as mda  # deferred on purpose: heavy, and only needed where dumps are read
-
     with warnings.catch_warnings():
-        warnings.simplefilter("ignore")  # masses and dt are not in a dump; we do not need them
+        # masses and dt are not in a dump, and we do not need them; MDAnalysis' progress bars
+        # warn in a notebook without ipywidgets, and we do not use them
+        warnings.simplefilter("ignore")
+        import MDAnalysis as mda  # deferred on purpose: heavy, and only needed where dumps are read
+
         u = mda.Universe(str(path), format="LAMMPSDUMP", additional_columns=["temperature"])
         order = np.argsort(u.atoms.ids)
         frames = []
@@ -147,6 +149,16 @@ class Case:
                 **{k: v for e in self.effects for k, v in e.frame_columns(self, f).items()},
             })
         return pd.DataFrame(rows, columns=TIMESERIES_COLUMNS + [c for e in self.effects for c in e.timeseries_columns()])
+
+    def frame_fields(self, frame: Frame) -> dict[str, np.ndarray]:
+        """The per-particle fields of one dump frame, by particle index: position, radius,
+        temperature, fused so far (at any step up to the frame) and the enabled effects' fields."""
+        fused = self.particles["time_fused_s"].to_numpy() <= frame.time + 1e-12  # NaN (never fused) compares False
+        fields = {"id": self.particles["id"].to_numpy(), "x_m": frame.xyz[:, 0], "y_m": frame.xyz[:, 1], "z_m": frame.xyz[:, 2],
+                  "radius_m": self.radius, "temperature_K": frame.temperature, "fused": fused}
+        for e in self.effects:
+            fields.update(e.frame_fields(self, frame))
+        return fields
 
     def _fused_by(self, t_fused: np.ndarray, t: float) -> dict:
         m = t_fused <= t + 1e-12  # NaN (never fused) compares False

@@ -9,13 +9,16 @@ import numpy as np
 
 from . import __version__
 from . import bed as bed_mod
+from . import vtk_series
 from .analysis import Case
 from .casefolder import SUMMARY, atomic_write, claim, exclusive, failed_summary, read_summary, remove_ours, write_json
 from .core.paths import check_path
 from .core.errors import RunError, SceneError
 from .effects import LOSSES, REGISTRY, SOURCES
 from .core.units import kelvin_to_celsius
-from .engines import Engine, build_bed, engine_class, refuse_unsupported, run_engine
+from .deck import run_deck
+from .engines import (CHECKPOINT_FOLDER, Engine, Interrupted, build_bed, engine_class, load_checkpoint, refuse_unsupported,
+                      remove_checkpoint, run_engine, run_key)
 from .model import Model
 from .report import FIGURES, case_figures
 from .scene import Scene
@@ -52,10 +55,13 @@ def run(scene: Scene, out: Path, bed: bed_mod.BedData | None = None, progress: b
     engine_cls.refuse(model)
     eng: Engine = engine_cls(model, ts)
     out = check_path(out, "--out").resolve()
+    key = run_key(run_deck(model, ts, __version__), model.bed.xyz, model.bed.radius, model.t_initial, engine)
     if eng.rank != 0:  # rank 0 alone owns and writes the folder; its refusal stops every rank
         if not eng.agree(True):
             raise SceneError("--out", f"rank 0 refused {out} (its message says why)")
-        return _run(scene, out, model, ts, eng, engine, progress)
+        resume = _resumable(out, key, eng)
+        eng.barrier()  # rank 0 clears the folder
+        return _run(scene, out, model, ts, eng, engine, progress, key, resume)
     with ExitStack() as held:
         refusal: SceneError | None = None
         try:
@@ -66,26 +72,43 @@ def run(scene: Scene, out: Path, bed: bed_mod.BedData | None = None, progress: b
         if not eng.agree(refusal is None):
             raise refusal or SceneError("--out", f"another rank could not take part in the run into {out}")
         old = read_summary(out) or {}
-        remove_ours(out, [SUMMARY] + RUN_FILES + [f for e in REGISTRY.values() for f in e.outputs])  # no old "ok" beside new files
+        resume = _resumable(out, key, eng)
+        if resume is not None:  # a stopped run continues: its files so far stay
+            remove_ours(out, [SUMMARY, "traceback.txt"])
+        else:
+            remove_ours(out, [SUMMARY] + RUN_FILES + [f for e in REGISTRY.values() for f in e.outputs])  # no old "ok" beside new files
+            remove_checkpoint(out)
+        vtk_series.remove(out)
         figures = out / "figures"
         if figures.is_symlink():
             figures.unlink()
         elif figures.is_dir():
             remove_ours(figures, FIGURES + [Path(f).name for f in old.get("figures", []) if isinstance(f, str)])
         atomic_write(out / "scene.toml", scene.to_toml())
-        if model.bed.folder is not None:
+        if model.bed.folder is not None and resume is None:
             bed_mod.copy_into(model.bed, out)
-        return _run(scene, out, model, ts, eng, engine, progress)
+        eng.barrier()
+        return _run(scene, out, model, ts, eng, engine, progress, key, resume)
 
 
-def _run(scene: Scene, out: Path, model: Model, ts: Timestep, eng: Engine, engine: str, progress: bool) -> dict:
+def _resumable(out: Path, key: str, eng: Engine) -> dict | None:
+    """The checkpoint this run continues from, decided alike on every rank (before rank 0 clears)."""
+    if not eng.checkpoints:
+        return None
+    resume = load_checkpoint(out, key)
+    return resume if eng.agree(resume is not None) else None
+
+
+def _run(scene: Scene, out: Path, model: Model, ts: Timestep, eng: Engine, engine: str, progress: bool,
+         key: str = "", resume: dict | None = None) -> dict:
     root = eng.rank == 0
     base = {"engine": engine, "engine_version": eng.version(), "particles": model.bed.n, "timestep_s": ts.dt, "steps": ts.steps}
     try:
-        info = run_engine(eng, model, ts, out, progress=progress)
+        info = run_engine(eng, model, ts, out, progress=progress, key=key, resume=resume)
         if not root:
             eng.barrier()  # wait while rank 0 analyses
             return {"status": "worker", "rank": info["rank"]}
+        remove_checkpoint(out)  # the run is whole: nothing to continue
         write_json(out / "run.json", {**info, "engine": engine, "limits": [l.__dict__ for l in ts.limits]})
         summary = summarise(out, info, model, ts, engine)
     except Exception as e:  # a failed case is recorded, never half-reported
@@ -96,6 +119,10 @@ def _run(scene: Scene, out: Path, model: Model, ts: Timestep, eng: Engine, engin
         if not isinstance(e, RunError):
             atomic_write(out / "traceback.txt", traceback.format_exc())
         summary = failed_summary(msg, **base)
+        if isinstance(e, Interrupted) and eng.checkpoints:
+            state = load_checkpoint(out, key)
+            if state is not None:
+                summary["checkpoint"] = {"step": state["step"], "time_s": state["time_s"], "folder": CHECKPOINT_FOLDER}
     write_json(out / SUMMARY, summary)
     eng.barrier()
     return summary
@@ -131,6 +158,8 @@ def summarise(out: Path, info: dict, model: Model, ts: Timestep, engine: str = "
     for e in model.effects:
         _merge(summary, e.summary(case))
     summary["figures"] = [str(p.relative_to(out)) for p in case_figures(case, series)]
+    if scene.output.vtk:
+        summary["vtk"] = [str(p.relative_to(out)) for p in vtk_series.write(case)]
     return summary
 
 

@@ -67,14 +67,15 @@ def main() -> None:
 @click.option("--quiet", is_flag=True, help="No progress bars.")
 def run(scene, out, overrides, engine, quiet):
     """Run one case and write its case folder (summary.json, timeseries.csv, dumps, figures)."""
-    from . import case
+    from . import api
 
-    s, model, ts = _prepare(scene, overrides, progress=not quiet, engine=engine)
-    out = Path(out or Path("runs") / s.name)
     try:
-        summary = case.run(s, out, progress=not quiet, prepared=(model, ts), engine=engine)
-    except SceneError as e:  # the output folder: not ours, locked, not writable
+        result = api.run(scene, out, overrides=list(overrides), engine=engine, progress=not quiet, check=False)
+    except SceneError as e:  # bad input, an unstable step, an unsupported effect; the output folder
         _fail(e)
+    out, summary = result.folder, result.summary
+    if summary["status"] == "worker":  # another MPI rank: rank 0 reports
+        return
     if summary["status"] != "ok":
         click.echo(f"case failed: {summary['error']}", err=True)
         sys.exit(1)
@@ -116,10 +117,12 @@ def sweep(scene, power, speed, grids, out, jobs, force, scheduler, partition, ti
     Exit status 0 when every case succeeded, 1 otherwise. With --scheduler slurm: prints the
     job id; follow with `slswf status DIR`, `slswf collect DIR`, `slswf resubmit DIR`.
     """
-    from . import sweep as sweep_mod
+    from . import api
+    from . import sweeps as sweep_mod
 
     try:
-        points = sweep_mod.grid(power, speed, list(grids))
+        axes = sweep_mod.axes(power, speed, list(grids))
+        points = sweep_mod.points(axes)
         scenes = sweep_mod.resolve(scene, list(overrides), points)
     except SceneError as e:
         _fail(e)
@@ -136,11 +139,11 @@ def sweep(scene, power, speed, grids, out, jobs, force, scheduler, partition, ti
         if not dry_run:
             click.echo(f"submitted job {slurm.submit(batch)}")
         return
-    out = Path(out or Path("sweeps") / scenes[0].name)
     try:
-        table = sweep_mod.run(scene, out, points, scenes, jobs=jobs, force=force, progress=not quiet)
+        result = api.sweep(scene, grid=dict(axes), out=out, overrides=list(overrides), jobs=jobs, force=force, progress=not quiet)
     except SceneError as e:
         _fail(e)
+    out, table = result.folder, result.table
     cols = ["power_W", "speed_m_s", "status", "peak_temperature_C", "fused_particles", "fused_area_m2", "energy_balance_error", "wall_time_s"]
     click.echo(table[cols].to_string(index=False))
     degraded = table[table["degraded_particles"].fillna(0) > 0]

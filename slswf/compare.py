@@ -4,15 +4,12 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import matplotlib
-
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import pandas as pd  # noqa: E402
+import pandas as pd
 
 from . import case
 from .casefolder import atomic_write
 from .core.errors import SceneError
+from .core.figures import subplots
 from .engines import ENGINES
 
 COLUMNS = ["engine", "status", "peak_temperature_K", "fused_particles", "fused_area_m2", "laser_absorbed_J", "wall_time_s",
@@ -55,8 +52,7 @@ def run(scene, engines: list[str], out: Path, progress: bool = False) -> pd.Data
 
 
 def figures(out: Path, table: pd.DataFrame, scene) -> None:
-
-    fig, (a1, a2) = plt.subplots(1, 2, figsize=(10, 3.8), constrained_layout=True)
+    fig, (a1, a2) = subplots(1, 2, figsize=(10, 3.8))
     styles = ["-", "--", ":", "-."]
     for k, r in enumerate(table[table["status"] == "ok"].itertuples()):
         ts = pd.read_csv(out / r.engine / "timeseries.csv")
@@ -68,4 +64,3 @@ def figures(out: Path, table: pd.DataFrame, scene) -> None:
         a.legend(fontsize=8)
     fig.suptitle(f"{scene.name}: engines on the same bed", fontsize=9)
     fig.savefig(out / "compare.png", dpi=130)
-    plt.close(fig)

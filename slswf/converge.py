@@ -6,19 +6,15 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import matplotlib
-
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import pandas as pd  # noqa: E402
-
+import pandas as pd
 
 from . import case
 from . import scene as scene_mod
 from .casefolder import atomic_write
 from .core.progress import bar as progress_bar
 from .core.errors import SceneError
-from .sweep import parse_list
+from .core.figures import subplots
+from .sweeps import parse_list
 
 COLUMNS = ["value", "wall_time_s", "steps", "particles", "peak_temperature_K", "fused_area_m2", "error_peak", "error_fused"]
 DEFAULT_FRACTIONS = (0.9, 0.5, 0.25, 0.125, 0.0625)  # of the smallest stable limit, coarse to fine
@@ -65,8 +61,7 @@ def run(scene_path, overrides: list[str], key: str, values: list, out: Path, pro
 
 
 def figure(table: pd.DataFrame, key: str, out: Path) -> Path:
-
-    fig, ax = plt.subplots(figsize=(6, 4), constrained_layout=True)
+    fig, ax = subplots(figsize=(6, 4))
     coarse = table.iloc[:-1]
     for col, label in (("error_peak", "peak temperature rise"), ("error_fused", "fused area")):
         y = coarse[col].clip(lower=1e-6)
@@ -77,5 +72,4 @@ def figure(table: pd.DataFrame, key: str, out: Path) -> Path:
     ax.legend(fontsize=8)
     p = out / "error_vs_cost.png"
     fig.savefig(p, dpi=130)
-    plt.close(fig)
     return p

@@ -72,3 +72,29 @@ def run_deck(model: Model, ts: Timestep, version: str = "") -> str:
         if any(e.storage(model) is not None for e in model.effects) else "",
     )
 
+
+
+def resume_deck(deck: str, restart: str) -> str:
+    """The same run continued from a LAMMPS restart file: the box, atoms, their per-atom properties
+    (temperatures, slswf's bookkeeping), bonds and contact history come from `restart`; every
+    fix, compute and setting is defined again as in `deck` (a restart keeps no fixes). The
+    commands that may only precede a box go, the initial temperature is not set again, and the
+    dump appends to the frames already written."""
+    out: list[str] = []
+    replaced = {"read_data": 0, "set": 0}
+    for line in deck.splitlines():
+        word = line.split(" ", 1)[0]
+        if word in ("units", "atom_style", "boundary"):
+            continue  # kept in the restart file; an error after a box exists
+        if word == "read_data":
+            line = f"read_restart    {restart}"
+            replaced["read_data"] += 1
+        elif word == "set" and " temperature " in line:
+            replaced["set"] += 1
+            continue
+        elif word == "dump_modify":
+            line += " append yes"
+        out.append(line)
+    if replaced != {"read_data": 1, "set": 1}:  # the template changed: say so rather than resume wrongly
+        raise ValueError(f"resume_deck does not recognise the deck (replaced {replaced})")
+    return "\n".join(out) + "\n"

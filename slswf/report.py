@@ -3,14 +3,14 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import matplotlib
+import numpy as np
+import pandas as pd
+from matplotlib.animation import FuncAnimation, PillowWriter
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-import pandas as pd  # noqa: E402
-
-from .analysis import Case  # noqa: E402
+from .analysis import Case
+from .core.figures import save, subplots
+from .core.scan import BeamPath
+from .effects import REGISTRY
 
 MM = 1e3
 
@@ -33,12 +33,6 @@ def _top_view(ax, case: Case, temperature: np.ndarray, vmin: float, vmax: float,
     return im
 
 
-def save(fig, path: Path, dpi: int = 130) -> Path:
-    fig.savefig(path, dpi=dpi)
-    plt.close(fig)
-    return path
-
-
 def draw_temperature_field(case: Case):
     """Top view at mid-scan and at the end of the scan (like the seed paper's Fig. 9); None
     without dumps."""
@@ -49,7 +43,7 @@ def draw_temperature_field(case: Case):
     frames = [min(case.frames, key=lambda f: abs(f.time - t)) for t in times]
     vmin = case.scene.bed.temperature
     vmax = max(float(f.temperature.max()) for f in frames)
-    fig, axes = plt.subplots(2, 1, figsize=(7, 5.2), constrained_layout=True)
+    fig, axes = subplots(2, 1, figsize=(7, 5.2))
     path = np.asarray(case.scene.laser.path) * MM
     for ax, f in zip(axes, frames):
         im = _top_view(ax, case, f.temperature, vmin, max(vmax, vmin + 1), f"t = {f.time * 1e3:.2f} ms, max {f.temperature.max() - 273.15:.0f} °C (cyan: T ≥ T_s)")
@@ -58,9 +52,52 @@ def draw_temperature_field(case: Case):
     return fig
 
 
+def temperature_movie(case: Case, path: Path, fps: int = 10) -> Path | None:
+    """`output.movie`: the temperature field from above at every dump frame, an animated GIF (one
+    colour scale for the whole run; cyan: at or above T_s; white cross: the beam). The image is
+    updated in place, frame by frame, on a layout fixed after the first frame."""
+    if not case.frames:
+        return None
+    vmin = case.scene.bed.temperature
+    vmax = max(max(float(f.temperature.max()) for f in case.frames), vmin + 1)
+    beam = BeamPath(case.scene.laser) if case.scene.effects.laser else None
+    own = case.owner
+    seen = own >= 0
+    fig, ax = subplots(figsize=(7, 2.9))
+    first = case.frames[0]
+    im = _top_view(ax, case, first.temperature, vmin, vmax, "")
+    fig.colorbar(im, ax=ax, label="temperature (°C)", shrink=0.8)
+    marker, = ax.plot([], [], "w+", ms=9)
+    g = case.grid
+    extent = (0, g.nx * g.h * MM, 0, g.ny * g.h * MM)
+    drawn: list = []
+
+    def show(f) -> None:
+        img = np.full(own.shape, np.nan)
+        img[seen] = f.temperature[own[seen]] - 273.15
+        im.set_data(img.T)
+        for c in drawn:
+            c.remove()
+        drawn.clear()
+        for c in ax.collections[:]:  # the first frame's contour, drawn by _top_view
+            c.remove()
+        hot = np.where(seen, f.temperature[np.maximum(own, 0)], np.nan) >= case.ts_sinter
+        if hot.any():
+            drawn.append(ax.contour(hot.T.astype(float), levels=[0.5], colors="cyan", linewidths=0.8, extent=extent, origin="lower"))
+        ax.set_title(f"t = {f.time * 1e3:.2f} ms, max {f.temperature.max() - 273.15:.0f} °C", fontsize=9)
+        on = beam is not None and f.time <= case.scene.laser.scan_time
+        marker.set_data(*(([beam.position(f.time)[0] * MM], [beam.position(f.time)[1] * MM]) if on else ([], [])))
+
+    show(first)
+    fig.canvas.draw()  # lay out once (constrained), then keep that layout for every frame
+    fig.set_layout_engine("none")
+    FuncAnimation(fig, show, frames=case.frames, cache_frame_data=False).save(path, writer=PillowWriter(fps=fps))
+    return path
+
+
 def draw_temperature_vs_time(case: Case, ts: pd.DataFrame):
     """Maximum and mean temperature against time (the seed paper's Fig. 10)."""
-    fig, ax = plt.subplots(figsize=(6, 3.8), constrained_layout=True)
+    fig, ax = subplots(figsize=(6, 3.8))
     t = ts["time_s"] * 1e3
     ax.plot(t, ts["max_temperature_K"] - 273.15, label="maximum")
     ax.plot(t, ts["mean_temperature_K"] - 273.15, label="mean")
@@ -76,7 +113,7 @@ def draw_temperature_vs_time(case: Case, ts: pd.DataFrame):
 
 def draw_melt_pool_vs_time(case: Case, ts: pd.DataFrame):
     """Melt-pool size against time (the seed paper's Fig. 12)."""
-    fig, ax = plt.subplots(figsize=(6, 3.8), constrained_layout=True)
+    fig, ax = subplots(figsize=(6, 3.8))
     t = ts["time_s"] * 1e3
     ax.plot(t, ts["melt_area_m2"] * 1e6, label="melt pool (T ≥ T_s now)")
     ax.plot(t, ts["fused_area_m2"] * 1e6, "k--", lw=1, label="fused so far (T_s reached at any step)")
@@ -94,7 +131,7 @@ def draw_fused_region(case: Case, ax=None):
     """Fused region (fused at any step) seen from above, with its boundary (Fig. 13), on `ax` or
     a figure of its own."""
     if ax is None:
-        _, ax = plt.subplots(figsize=(7, 2.8), constrained_layout=True)
+        _, ax = subplots(figsize=(7, 2.8))
     img = case.fused_image()
     g = case.grid
     extent = (0, g.nx * g.h * MM, 0, g.ny * g.h * MM)
@@ -121,15 +158,24 @@ def draw_fused_region(case: Case, ax=None):
     return ax.figure
 
 
-FIGURES = ["temperature_field.png", "temperature_vs_time.png", "melt_pool_vs_time.png", "fused_region.png", "absorption_vs_depth.png"]
+CASE_FIGURES = ["temperature_field.png", "temperature_vs_time.png", "melt_pool_vs_time.png", "fused_region.png"]
+FIGURES = CASE_FIGURES + ["temperature_field.gif"] + [f for e in REGISTRY.values() for f in e.figure_names]  # all a case may hold
+
+
+def draw(case: Case, ts: pd.DataFrame) -> dict:
+    """A case's figures by file name (matplotlib Figures): the four of every case and those of its
+    enabled effects."""
+    drawn = {"temperature_field.png": draw_temperature_field(case), "temperature_vs_time.png": draw_temperature_vs_time(case, ts),
+             "melt_pool_vs_time.png": draw_melt_pool_vs_time(case, ts), "fused_region.png": draw_fused_region(case)}
+    for e in case.effects:
+        drawn.update(e.draw_figures(case, ts))
+    return {name: fig for name, fig in drawn.items() if fig is not None}
 
 
 def case_figures(case: Case, ts: pd.DataFrame) -> list[Path]:
     out = case.folder / "figures"
     out.mkdir(exist_ok=True)
-    drawn = {"temperature_field.png": draw_temperature_field(case), "temperature_vs_time.png": draw_temperature_vs_time(case, ts),
-             "melt_pool_vs_time.png": draw_melt_pool_vs_time(case, ts), "fused_region.png": draw_fused_region(case)}
-    figs = [save(fig, out / name) for name, fig in drawn.items() if fig is not None]
-    for e in case.effects:
-        figs += e.figures(case, ts, out)
-    return figs
+    figs = [save(fig, out / name) for name, fig in draw(case, ts).items()]
+    if case.scene.output.movie:
+        figs.append(temperature_movie(case, out / "temperature_field.gif"))
+    return [f for f in figs if f is not None]

@@ -10,7 +10,7 @@ import copy
 import math
 import tomllib
 from pathlib import Path
-from typing import Annotated, Any, Literal, Union
+from typing import Annotated, Any, Literal, Optional, Union
 
 import tomli_w
 from pydantic import (BaseModel, BeforeValidator, ConfigDict, Field, ValidationError, ValidationInfo, create_model, field_validator,
@@ -163,10 +163,22 @@ class NumericsBase(_Model):
     # a hard bound: above it no polymer (nor its decomposition products) stays condensed and the
     # model's laws mean nothing; a run that gets there fails (the degradation temperature warns far below)
     max_temperature: Temperature = 4000.0
+    # seconds of wall time between checkpoints (0: after every output; none: only when a signal
+    # asks, SIGUSR1 or SIGTERM); a rerun of a stopped case continues from its last checkpoint
+    checkpoint_interval: Optional[Time] = None
 
 
 class OutputBase(_Model):
     dumps: bool = True  # LAMMPS dump every output interval (OVITO reads it)
+    vtk: bool = False  # the dump frames also as a VTK series, vtk/particles.pvd (ParaView)
+    movie: bool = False  # figures/temperature_field.gif: the field from above at every dump frame
+
+    @model_validator(mode="after")
+    def _frames_for(self) -> "OutputBase":
+        for k in ("vtk", "movie"):
+            if getattr(self, k) and not self.dumps:
+                raise SceneError(f"output.{k}", "is made from the dump frames: set output.dumps = true as well")
+        return self
 
 
 class SceneBase(_Model):
@@ -361,8 +373,8 @@ def builtin_scene_path() -> Path:
     return folder("examples") / "pa12_table1.toml"
 
 
-def load(path: str | Path | None = None, overrides: list[str] | None = None) -> SceneBase:
-    """Read a scene TOML (None = the built-in seed-paper Table 1 scene)."""
+def read(path: str | Path | None = None) -> dict[str, Any]:
+    """A scene file's tables as read, before defaults and validation (None = the built-in scene)."""
     p = Path(path) if path is not None else builtin_scene_path()
     try:
         with open(p, "rb") as f:
@@ -376,7 +388,29 @@ def load(path: str | Path | None = None, overrides: list[str] | None = None) -> 
     except UnicodeDecodeError:
         raise SceneError("scene", f"{p} is not UTF-8 text: not a scene file") from None
     try:
-        raw = tomllib.loads(text)
+        return tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:
         raise SceneError("scene", f"{p} is not valid TOML: {e}") from None
-    return from_dict(raw, overrides)
+
+
+def load(path: str | Path | None = None, overrides: list[str] | None = None) -> SceneBase:
+    """Read a scene TOML (None = the built-in seed-paper Table 1 scene)."""
+    return from_dict(read(path), overrides)
+
+
+def set_values(raw: dict[str, Any], values: dict[str, Any]) -> dict[str, Any]:
+    """{"laser.power": 4, "laser.radius": "150 um"} set into a copy of raw tables; numpy scalars
+    become Python numbers (the scene's types are strict)."""
+    raw = copy.deepcopy(raw)
+    for key, value in values.items():
+        path = str(key).split(".")
+        if not all(path):
+            raise SceneError(str(key), "empty key in override")
+        node = raw
+        for p in path[:-1]:
+            nxt = node.setdefault(p, {})
+            if not isinstance(nxt, dict):
+                raise SceneError(str(key), f"{p} is not a table")
+            node = nxt
+        node[path[-1]] = value.item() if hasattr(value, "item") and hasattr(value, "dtype") else value
+    return raw

@@ -3,15 +3,13 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import matplotlib
+import numpy as np
+import pandas as pd
+from matplotlib.patches import Rectangle
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-import pandas as pd  # noqa: E402
-
-from .analysis import Case  # noqa: E402
-from .report import draw_fused_region, save  # noqa: E402
+from .analysis import Case
+from .core.figures import save, subplots
+from .report import draw_fused_region
 
 
 def _ok_cases(out: Path, table: pd.DataFrame):
@@ -41,8 +39,8 @@ def draw(out: Path, table: pd.DataFrame) -> dict:
     if not cases:
         return {}
     drawn = {}
-    fig1, ax1 = plt.subplots(figsize=(6.5, 4), constrained_layout=True)
-    fig2, ax2 = plt.subplots(figsize=(6.5, 4), constrained_layout=True)
+    fig1, ax1 = subplots(figsize=(6.5, 4))
+    fig2, ax2 = subplots(figsize=(6.5, 4))
     for r, case, ts in cases:
         ax1.plot(ts["time_s"] * 1e3, ts["max_temperature_K"] - 273.15, label=_label(r))
         line, = ax2.plot(ts["time_s"] * 1e3, ts["melt_area_m2"] * 1e6, label=_label(r))
@@ -56,7 +54,7 @@ def draw(out: Path, table: pd.DataFrame) -> dict:
     drawn["max_temperature_vs_time.png"], drawn["melt_pool_vs_time.png"] = fig1, fig2
 
     n = len(cases)
-    fig, axes = plt.subplots(n, 1, figsize=(7, 2.3 * n), constrained_layout=True, squeeze=False)
+    fig, axes = subplots(n, 1, figsize=(7, 2.3 * n), squeeze=False)
     for ax, (r, case, _) in zip(axes[:, 0], cases):
         draw_fused_region(case, ax=ax)
     drawn["fused_regions.png"] = fig
@@ -64,7 +62,7 @@ def draw(out: Path, table: pd.DataFrame) -> dict:
     ok = table[table["status"] == "ok"]
     powers, speeds = sorted(ok["power_W"].unique()), sorted(ok["speed_m_s"].unique())
     if len(powers) * len(speeds) > 1:
-        fig, axes = plt.subplots(1, 2, figsize=(9, 3.6), constrained_layout=True)
+        fig, axes = subplots(1, 2, figsize=(9, 3.6))
         for ax, col, label, scale in ((axes[0], "peak_temperature_C", "peak temperature (°C)", 1.0),
                                       (axes[1], "fused_area_m2", "fused area (mm²)", 1e6)):
             z = np.full((len(speeds), len(powers)), np.nan)
@@ -78,7 +76,7 @@ def draw(out: Path, table: pd.DataFrame) -> dict:
             for _, r in ok.iterrows():  # cases that heat particles above the degradation temperature
                 if (r.get("degraded_particles") or 0) > 0:
                     i, j = speeds.index(r["speed_m_s"]), powers.index(r["power_W"])
-                    ax.add_patch(plt.Rectangle((j - 0.5, i - 0.5), 1, 1, fill=False, hatch="//", edgecolor="red", lw=1.5))
+                    ax.add_patch(Rectangle((j - 0.5, i - 0.5), 1, 1, fill=False, hatch="//", edgecolor="red", lw=1.5))
                     ax.text(j, i - 0.32, f"degrades: {int(r['degraded_particles'])}", ha="center", va="center", color="red", fontsize=7,
                             bbox={"facecolor": "white", "alpha": 0.8, "lw": 0, "pad": 1.0})
             ax.set_xticks(range(len(powers)), [f"{p:g}" for p in powers])

@@ -20,9 +20,10 @@ LAYERS = [  # (layer, module prefixes), bottom first
     ("bed", ["slswf.bed"]),
     ("model", ["slswf.model", "slswf.stability", "slswf.deck"]),
     ("engines", ["slswf.engines"]),
-    ("analysis", ["slswf.analysis", "slswf.report"]),
+    ("analysis", ["slswf.analysis", "slswf.report", "slswf.vtk_series"]),
     ("case", ["slswf.case"]),
-    ("executors", ["slswf.sweep", "slswf.sweep_report", "slswf.converge", "slswf.compare", "slswf.hpc"]),
+    ("executors", ["slswf.sweeps", "slswf.sweep_report", "slswf.converge", "slswf.compare", "slswf.hpc"]),
+    ("api", ["slswf.api"]),
     ("cli", ["slswf.cli"]),
 ]
 DEFERS_ON_PURPOSE = {"slswf.cli"}  # see its docstring

@@ -200,3 +200,36 @@ def test_real_slurm_case_on_two_ranks(tmp_path):
     assert [r["state"] for r in rows] == ["ok"], rows
     summary = json.loads((batch / rows[0]["case"] / "summary.json").read_text())
     assert summary["ranks"] == 2
+
+
+@needs_slurm
+@pytest.mark.slow
+def test_real_slurm_time_limit_signal_checkpoints_and_resubmit_continues(tmp_path):
+    """The batch script asks Slurm for SIGUSR1 ahead of the time limit (--signal=B:USR1@...);
+    here the same signal is sent with scancel: the case checkpoints and stops, `slswf resubmit`
+    continues it, and the result is the uninterrupted run's."""
+    from .test_checkpoint import assert_same_run
+
+    args = [*SMALL[:-2], "--set", "numerics.cooldown=0.1"]  # long enough to be signalled mid-way
+    batch = tmp_path / "batch"
+    run = CliRunner().invoke
+    res = run(main, ["sweep", "--scheduler", "slurm", "--quiet", "--out", str(batch), "--power", "5", "--speed", "1", *args])
+    assert res.exit_code == 0 and "submitted job" in res.output, res.output + res.stderr
+    manifest = json.loads((batch / "manifest.json").read_text())
+    job, case = manifest["jobs"][0]["job_id"], batch / manifest["cases"][0]["folder"]
+    t0 = time.time()
+    while not (case / "dump.lammpstrj").exists():
+        assert time.time() - t0 < 300, slurm.status(batch)
+        time.sleep(0.01)
+    subprocess.run(["scancel", "--batch", "--signal=USR1", f"{job}_0"], check=True)
+    rows = _wait(batch)
+    assert rows[0]["state"] == "failed" and rows[0]["error"].startswith("interrupted by SIGUSR1"), rows
+    step = json.loads((case / "summary.json").read_text())["checkpoint"]["step"]
+    res = run(main, ["resubmit", str(batch)])
+    assert res.exit_code == 0 and "cases 0" in res.output, res.output
+    assert [r["state"] for r in _wait(batch)] == ["ok"]
+    assert json.loads((case / "run.json").read_text())["resumed_from_step"] == step > 0
+    whole = tmp_path / "whole"
+    res = run(main, ["run", "--quiet", *args, "--set", "laser.power=5", "--set", "laser.speed=1", "--out", str(whole)])
+    assert res.exit_code == 0, res.output + res.stderr
+    assert_same_run(whole, case)

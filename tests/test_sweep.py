@@ -5,7 +5,7 @@ import pandas as pd
 import pytest
 from click.testing import CliRunner
 
-from slswf import sweep as sweep_mod
+from slswf import sweeps as sweep_mod
 from slswf.cli import main
 
 BASE = ["bed.length=0.8e-3", "bed.width=0.5e-3", "bed.thickness=0.2e-3", "laser.radius=100e-6",

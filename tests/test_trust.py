@@ -176,7 +176,7 @@ def test_an_output_interval_longer_than_the_run_does_not_lengthen_it(tmp_path):
 # --- 7, 8: sweeps -------------------------------------------------------------------------------
 
 def test_sweep_folders_are_unique_and_exact():
-    from slswf import sweep
+    from slswf import sweeps as sweep
 
     pts = sweep.grid("4.0000001,4.0000002", "1", [])
     assert len({p.folder_name for p in pts}) == 2
@@ -206,7 +206,7 @@ def test_a_row_from_another_scene_is_not_reported_as_ok(tmp_path):
     res = CliRunner().invoke(main, ["sweep", "--power", "2", "--quiet", "--out", str(out), *SMALL])
     assert res.exit_code == 0
     from slswf import scene as scene_mod
-    from slswf import sweep
+    from slswf import sweeps as sweep
 
     pts = sweep.grid("2", None, [])
     other = sweep.resolve(None, [a for a in SMALL if a != "--set"] + ["environment.convection_coefficient=20"], pts)

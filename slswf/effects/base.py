@@ -105,6 +105,12 @@ class SegmentWork(Protocol):
 
     def write(self, folder) -> None: ...
 
+    def state(self) -> Any:
+        """What a checkpoint must keep of this work (JSON values)."""
+
+    def restore(self, engine: EngineAccess, state: Any) -> None:
+        """Continue from `state` on a resumed engine."""
+
 
 def fusion_temperature_of(effects: list["Effect"], scene: Any) -> float:
     """The first of the effects' fusion temperatures, else the material's sintering temperature."""
@@ -137,6 +143,7 @@ class Effect:
     properties: tuple[str, ...] = ()  # per-atom properties it keeps (d_<name>), carried across ranks
     moves_atoms: bool = False  # particles move (neighbour lists rebuilt, atoms change ranks)
     outputs: tuple[str, ...] = ()  # files it writes into the case folder (removed before a rerun)
+    figure_names: tuple[str, ...] = ()  # the figures draw_figures may draw (files in figures/)
 
     def fragment(self, model: "Model") -> str:
         return ""
@@ -212,6 +219,10 @@ class Effect:
     def particle_columns(self, case: "Case") -> dict[str, np.ndarray]:
         return {}
 
+    def frame_fields(self, case: "Case", frame: "Frame") -> dict[str, np.ndarray]:
+        """Per-particle fields of one dump frame it adds (the API's frames, the VTK series)."""
+        return {}
+
     def frame_columns(self, case: "Case", frame: "Frame | None") -> dict[str, float]:
         return {}
 
@@ -227,5 +238,6 @@ class Effect:
         summary.json."""
         return {}
 
-    def figures(self, case: "Case", series: "pd.DataFrame", out) -> list:
-        return []
+    def draw_figures(self, case: "Case", series: "pd.DataFrame") -> dict[str, Any]:
+        """Its own figures of a case, by file name in figures/ (matplotlib Figures, not saved)."""
+        return {}

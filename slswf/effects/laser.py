@@ -9,6 +9,7 @@ import numpy as np
 from scipy.sparse import csr_matrix
 
 from ..core.errors import SceneError
+from ..core.figures import subplots
 from ..core.fields import Sourced, Spec
 from ..core.geometry import local_surface, ray_cast, ray_columns
 from ..core.scan import BeamPath
@@ -168,14 +169,12 @@ def absorption_profile(case) -> tuple[np.ndarray, np.ndarray, float] | None:
     return depth, energy, float(depth[order][np.searchsorted(cum, 1.0 - math.exp(-1.0))])
 
 
-def absorption_figure(case, depth: np.ndarray, energy: np.ndarray, penetration: float, out):
+def absorption_figure(case, depth: np.ndarray, energy: np.ndarray, penetration: float):
     """figures/absorption_vs_depth.png: the absorbed energy against depth, and its running share."""
-    import matplotlib.pyplot as plt  # deferred on purpose: figures only, the backend is set by the report
-
     r = float(case.particles["radius_m"].mean())
     bins = np.arange(0.0, depth.max() + r, r / 2)
     share, edges = np.histogram(depth, bins=bins, weights=energy / energy.sum())
-    fig, ax = plt.subplots(figsize=(6, 3.8), constrained_layout=True)
+    fig, ax = subplots(figsize=(6, 3.8))
     ax.bar(edges[:-1] * 1e6, share, width=np.diff(edges) * 1e6, align="edge", color="C1", alpha=0.7, label="share per depth bin")
     order = np.argsort(depth)
     ax.plot(depth[order] * 1e6, np.cumsum(energy[order]) / energy.sum(), "k-", lw=1, label="share above this depth")
@@ -185,10 +184,7 @@ def absorption_figure(case, depth: np.ndarray, energy: np.ndarray, penetration: 
     ax.set(xlabel="depth of the particle centre below the bed surface (um)", ylabel="share of the absorbed energy",
            title=f"absorbed energy against depth ({how}; particle radius {r * 1e6:.0f} um)")
     ax.legend(fontsize=8)
-    path = out / "absorption_vs_depth.png"
-    fig.savefig(path, dpi=130)
-    plt.close(fig)
-    return path
+    return fig
 
 
 class Rescan:
@@ -200,6 +196,13 @@ class Rescan:
     def __call__(self, engine, t: float) -> None:
         self.source.rescan(engine.gather("x", 3))
 
+    def state(self) -> None:
+        return None
+
+    def restore(self, engine, state) -> None:
+        """What the beam sees on the resumed bed, as the last rescan saw it."""
+        self.source.rescan(engine.gather("x", 3))
+
     def write(self, folder) -> None:
         pass
 
@@ -207,6 +210,7 @@ class Rescan:
 class Laser(Effect):
     name = "laser"
     order = 20
+    figure_names = ("absorption_vs_depth.png",)
     default = True
     doc = "moving Gaussian beam absorbed over what each particle sees from above (eq. 11-13)"
     fields = {"material.absorptivity": ABSORPTIVITY, "material.absorption_coefficient": ABSORPTION_COEFFICIENT,
@@ -267,9 +271,9 @@ class Laser(Effect):
             out["laser_penetration_depth_m"] = profile[2]
         return out
 
-    def figures(self, case, series, out) -> list:
+    def draw_figures(self, case, series) -> dict:
         profile = absorption_profile(case)
-        return [] if profile is None else [absorption_figure(case, *profile, out)]
+        return {} if profile is None else {"absorption_vs_depth.png": absorption_figure(case, *profile)}
 
     def source(self, model) -> LaserSource:
         """The run's beam, shared by the law and the rescans of a moving bed (one per model)."""

@@ -146,6 +146,9 @@ class Melting(Effect):
     def timeseries_columns(self) -> tuple[str, ...]:
         return ("molten_particles",)
 
+    def frame_fields(self, case, frame) -> dict[str, np.ndarray]:
+        return {"melt_fraction": Enthalpy.of(case.scene.material).melt_fraction(frame.temperature)}
+
     def frame_columns(self, case, frame) -> dict[str, float]:
         """Particles whose melt fraction is at least the fused one now (-1 without a dump)."""
         if frame is None:

@@ -76,6 +76,14 @@ class Bonding:
             self._bonded.add((i, j))
             self.bonds.append((i + 1, j + 1, t))
 
+    def state(self) -> list:
+        return [list(b) for b in self.bonds]
+
+    def restore(self, engine: EngineAccess, state: list) -> None:
+        """The bonds themselves are in the engine's restart; these are their records."""
+        self.bonds = [(int(i), int(j), float(t)) for i, j, t in state]
+        self._bonded = {(i - 1, j - 1) for i, j, _ in self.bonds}
+
     def write(self, folder: Path) -> None:
         pd.DataFrame(self.bonds, columns=["id_i", "id_j", "time_s"]).to_csv(Path(folder) / BONDS, index=False)
 

@@ -4,7 +4,9 @@ shared code that every engine feeds (slswf/engines/records.py): peak and fused t
 guards, the energy ledger, particles.csv and the dump format.
 
 An engine says which effects it can run (`supports`); a scene that enables another is refused
-before anything is written, naming the effect."""
+before anything is written, naming the effect. An engine with `checkpoints` writes its restart
+between segments and resumes from it (slswf/engines/checkpoint.py); the others refuse
+`numerics.checkpoint_interval`."""
 from __future__ import annotations
 
 from dataclasses import dataclass, field
@@ -49,6 +51,7 @@ class Engine(Protocol):
     rank: int  # MPI rank of this process (0 for single-process engines): rank 0 writes the case
     balance_tolerance: ClassVar[float]  # a run whose energy ledger closes worse than this has failed
     ranks: int  # how many ranks run the case
+    checkpoints: ClassVar[bool]  # writes checkpoints (then it has `checkpoint` and `resume`)
 
     def __init__(self, model: Model, ts: Timestep) -> None: ...
 
@@ -66,6 +69,14 @@ class Engine(Protocol):
         """Write the engine's inputs into the case folder, set the initial state; the t = 0 record."""
 
     def advance(self, steps: int) -> Segment: ...
+
+    def checkpoint(self, into: Path) -> dict:
+        """Engines with checkpoints: write the engine's restart into the folder `into` (every
+        rank) and return the engine's global state for state.json (JSON values)."""
+
+    def resume(self, folder: Path, name: str, state: dict) -> None:
+        """Engines with checkpoints: instead of `start`, continue from the checkpoint folder
+        `folder/name` and the state `checkpoint` returned."""
 
     def finish(self) -> Final: ...
 
@@ -85,6 +96,9 @@ def refuse_unsupported(engine: type[Engine], scene) -> None:
             runs = ", ".join(sorted(engine.supports))
             raise SceneError(f"effects.{name}", f"the {engine.name} engine cannot run the effect '{name}' (it runs {runs}); "
                                                 f"disable it or use --engine lammps")
+    if not engine.checkpoints and scene.numerics.checkpoint_interval is not None:
+        raise SceneError("numerics.checkpoint_interval", f"the {engine.name} engine writes no checkpoints; "
+                                                         f"leave it out or use --engine lammps")
     engine.refuse_scene(scene)
 
 

@@ -214,6 +214,7 @@ class LiggghtsEngine:
     supports = frozenset({"conduction", "laser", "convection", "radiation", "plate"})
     rank, ranks = 0, 1
     balance_tolerance = 1e-3  # its ledger integrates running means of the rates (3e-5 measured)
+    checkpoints = False  # LIGGGHTS runs as one subprocess to the end
 
     def __init__(self, model: Model, ts: Timestep):
         if ts.steps % ts.steps_per_output:
@@ -225,6 +226,10 @@ class LiggghtsEngine:
     @classmethod
     def refuse_scene(cls, scene) -> None:
         surface_absorption_only(cls.name, scene)
+        for k in ("vtk", "movie"):  # both are drawn from dump.lammpstrj, which LIGGGHTS does not write
+            if getattr(scene.output, k):
+                raise SceneError(f"output.{k}", f"the {cls.name} engine writes its own dump (dump.liggghts, for OVITO), "
+                                                f"not the frames output.{k} is made from: use --engine lammps")
 
     @classmethod
     def refuse(cls, model: Model) -> None:

@@ -78,6 +78,7 @@ class ReferenceEngine:
     supports = frozenset({"conduction", "laser", "convection", "radiation", "plate", "mechanics"})
     rank, ranks = 0, 1
     balance_tolerance = 1e-6  # the same: round-off
+    checkpoints = False  # a numpy loop of seconds: a rerun starts again
 
     def __init__(self, model: Model, ts: Timestep):
         self.model, self.ts = model, ts

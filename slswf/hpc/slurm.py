@@ -18,7 +18,7 @@ from .. import __version__
 from .. import bed as bed_mod
 from .. import case as case_mod
 from .. import scene as scene_mod
-from .. import sweep as sweep_mod
+from .. import sweeps as sweep_mod
 from .. import sweep_report
 from ..casefolder import atomic_write, claim, read_summary, write_json
 from ..core.errors import SceneError
@@ -27,6 +27,29 @@ from ..deck import run_deck
 from ..engines import build_bed, mpiexec_path
 
 MANIFEST = "manifest.json"
+# seconds before the time limit that Slurm signals a task to checkpoint: one output interval of
+# a large case must fit (the checkpoint is written at the end of the segment under way); at most
+# a quarter of a short limit, so that a task still gets most of its time
+SIGNAL_LEAD_S = 120
+
+
+def time_limit_s(text: str) -> int:
+    """Seconds of a Slurm time (minutes, MM:SS, HH:MM:SS, D-HH[:MM[:SS]]), already validated."""
+    days, _, rest = text.rpartition("-")
+    parts = [int(p) for p in rest.split(":")]
+    if days:
+        h, m, sec = (parts + [0, 0])[:3]
+    elif len(parts) == 1:
+        h, m, sec = 0, parts[0], 0
+    elif len(parts) == 2:
+        h, m, sec = 0, *parts
+    else:
+        h, m, sec = parts
+    return (int(days or 0) * 24 + h) * 3600 + m * 60 + sec
+
+
+def signal_lead_s(time_limit: str) -> int:
+    return max(1, min(SIGNAL_LEAD_S, time_limit_s(time_limit) // 4))
 _NAME = re.compile(r"^[A-Za-z0-9_.-]{1,64}$")
 _TIME = re.compile(r"^(\d+-)?\d{1,3}(:\d{2}){0,2}$")  # minutes, MM:SS, HH:MM:SS, D-HH[:MM[:SS]]
 
@@ -113,6 +136,7 @@ def batch_script(batch: Path, name: str, indices: list[int], opts: SlurmOptions,
         f"#SBATCH --ntasks={opts.ranks}",
         "#SBATCH --cpus-per-task=1",
         f"#SBATCH --time={opts.time}",
+        f"#SBATCH --signal=B:USR1@{signal_lead_s(opts.time)}",
     ]
     if opts.partition:
         lines.append(f"#SBATCH --partition={opts.partition}")
@@ -123,7 +147,8 @@ def batch_script(batch: Path, name: str, indices: list[int], opts: SlurmOptions,
         "#",
         "# slswf batch: array task N runs the case folder listed at index N in manifest.json; each",
         "# case folder holds its resolved scene, deck and bed. Submit by hand from this folder with",
-        "# `sbatch submit.sh`.",
+        f"# `sbatch submit.sh`. Slurm sends SIGUSR1 {signal_lead_s(opts.time)} s before the time limit: the case then",
+        "# writes a checkpoint and stops, and `slswf resubmit` continues it from there.",
         "set -euo pipefail",
         f"cd {q(str(batch))}",
         f"exec {launcher}{q(python)} -m slswf.hpc.task --batch {q(str(batch))} --index \"$SLURM_ARRAY_TASK_ID\"",

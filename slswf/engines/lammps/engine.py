@@ -21,7 +21,7 @@ from ... import __version__
 from ...bed import data_box, write_data
 from ...casefolder import atomic_write
 from ...core.errors import RunError
-from ...deck import DATA_FILES, effect_properties, ledger_terms, run_deck
+from ...deck import DATA_FILES, effect_properties, ledger_terms, resume_deck, run_deck
 from ...effects import REGISTRY, StepState
 from ...model import Model
 from ...stability import Timestep
@@ -36,6 +36,7 @@ class LammpsEngine:
     name = "lammps"
     supports = frozenset(REGISTRY)  # every effect is defined by its LAMMPS fragment
     balance_tolerance = 1e-6  # its ledger sums the laws it applies: it closes to round-off
+    checkpoints = True  # write_restart between segments (slswf/engines/checkpoint.py)
 
     def __init__(self, model: Model, ts: Timestep):
         self.model, self.ts = model, ts
@@ -54,6 +55,7 @@ class LammpsEngine:
         self.moving = not model.frozen
         self.side: dict[str, float] = {}  # side records, global (the same on every rank), J
         self.step = 0
+        self._runs = 0  # runs of this instance: the first does a full setup
         self.lmp = None
         self._stack = ExitStack()
         self._last_step = 0
@@ -143,15 +145,7 @@ class LammpsEngine:
         model = self.model
         folder = Path(folder).resolve()
         deck = run_deck(model, self.ts, __version__)
-        self._stack.enter_context(working_directory(folder))
-        self.lmp = new_lammps(log="log.lammps")
-        self.ranks = self.lmp.extract_setting("world_size")
-        rank = self.lmp.extract_setting("world_rank")
-        if (rank, self.ranks) != (self.rank, world_size()):
-            raise RunError(f"the launcher says this is MPI rank {self.rank} of {world_size()}, LAMMPS runs as rank {rank} of "
-                           f"{self.ranks}: the launcher's MPI is not the one LAMMPS was built with (the mpich wheel's); "
-                           f"launch with its mpiexec, or srun --mpi=pmi2")
-        self._lammps_version = str(self.lmp.version())
+        self._open(folder, log="log.lammps")
         if self.rank == 0:
             atomic_write(folder / "in.lammps", deck)
             if model.atom_style != "sphere":
@@ -163,6 +157,42 @@ class LammpsEngine:
         self.lmp.set_fix_external_callback("slswf", self._callback)
         self.n_total = self.lmp.get_natoms()
         return initial_segment(model)
+
+    def resume(self, folder: Path, name: str, state: dict) -> None:
+        """Continue from the checkpoint in `folder/name` (its restart file and `state`, which
+        `checkpoint` returned): the per-atom state comes from the restart, the deck defines the
+        rest again; the dump keeps its frames before the checkpoint and appends."""
+        self.step = self._last_step = int(state["step"])
+        self.side = {k: float(v) for k, v in state["side"].items()}
+        self._open(folder, log="none")
+        if self.rank == 0 and self.model.scene.output.dumps:
+            truncate_dump(Path(folder) / "dump.lammpstrj", self.step)
+        self.lmp.command("log log.lammps append")
+        self.lmp.commands_string(resume_deck(run_deck(self.model, self.ts, __version__), f"{name}/restart.lammps"))
+        if int(self.lmp.extract_global("ntimestep")) != self.step:
+            raise RunError(f"the checkpoint's restart file is at step {self.lmp.extract_global('ntimestep')}, its state at "
+                           f"step {self.step}: remove {name}/ and run the case again")
+        self.lmp.set_fix_external_callback("slswf", self._callback)
+        self.n_total = self.lmp.get_natoms()
+        if self.n_total != state["atoms"]:
+            raise RunError(f"the checkpoint's restart file holds {self.n_total} atoms, its state {state['atoms']}")
+
+    def checkpoint(self, into: Path) -> dict:
+        """Write the LAMMPS restart into `into` (collective); the engine's part of state.json."""
+        self.lmp.command(f"write_restart {Path(into).name}/restart.lammps")
+        return {"step": self.step, "side": dict(self.side), "atoms": self.n_total}
+
+    def _open(self, folder: Path, log: str) -> None:
+        """Enter the case folder and start LAMMPS there (every rank)."""
+        self._stack.enter_context(working_directory(Path(folder).resolve()))
+        self.lmp = new_lammps(log=log)
+        self.ranks = self.lmp.extract_setting("world_size")
+        rank = self.lmp.extract_setting("world_rank")
+        if (rank, self.ranks) != (self.rank, world_size()):
+            raise RunError(f"the launcher says this is MPI rank {self.rank} of {world_size()}, LAMMPS runs as rank {rank} of "
+                           f"{self.ranks}: the launcher's MPI is not the one LAMMPS was built with (the mpich wheel's); "
+                           f"launch with its mpiexec, or srun --mpi=pmi2")
+        self._lammps_version = str(self.lmp.version())
 
     def _initialise(self) -> None:
         """Per-particle start values on this rank's atoms (the deck set the uniform preheat)."""
@@ -183,7 +213,8 @@ class LammpsEngine:
         lmp = self.lmp
         self._views = None  # a run's setup may reallocate per-atom arrays
         try:
-            lmp.command(f"run {steps}" + (" pre no post no" if self.step else ""))
+            lmp.command(f"run {steps}" + (" pre no post no" if self._runs and not self.moving else " post no"))
+            self._runs += 1
         except Exception as e:  # LAMMPS errors: lost atoms, bad input it found itself
             raise RunError(f"LAMMPS stopped: {str(e).splitlines()[0]}") from None
         self.step += steps
@@ -239,3 +270,22 @@ class LammpsEngine:
             self.lmp = None
         self._stack.close()
 
+
+
+def truncate_dump(path: Path, step: int) -> None:
+    """Keep the frames of a LAMMPS text dump before `step` (a resumed run writes the rest)."""
+    if not path.is_file():
+        return
+    keep = 0
+    with open(path, "rb") as fh:
+        while True:
+            at = fh.tell()
+            line = fh.readline()
+            if not line:
+                keep = at
+                break
+            if line.startswith(b"ITEM: TIMESTEP") and int(fh.readline()) >= step:
+                keep = at
+                break
+    with open(path, "rb+") as fh:
+        fh.truncate(keep)

@@ -4,14 +4,16 @@ the resolved scene is unchanged) and reruns failed or missing ones."""
 from __future__ import annotations
 
 import itertools
+import sys
 import os
 import re
 import tomllib
 from concurrent.futures import ProcessPoolExecutor, as_completed
+from contextlib import contextmanager
 from dataclasses import dataclass
 from multiprocessing import get_context
 from pathlib import Path
-from typing import Any
+from typing import Any, Iterator
 
 import pandas as pd
 
@@ -77,6 +79,12 @@ def parse_list(text: str, field: str) -> list[Any]:
 
 
 def grid(power: str | None, speed: str | None, extra: list[str]) -> list[Point]:
+    """The grid points of the CLI's --power, --speed and --grid strings."""
+    return points(axes(power, speed, extra))
+
+
+def axes(power: str | None, speed: str | None, extra: list[str]) -> list[tuple[str, list[Any]]]:
+    """(key.path, values) of the CLI's --power, --speed and --grid strings, in that order."""
     axes: list[tuple[str, list[Any]]] = []
     if power is not None:
         axes.append(("laser.power", parse_list(power, "--power")))
@@ -87,6 +95,18 @@ def grid(power: str | None, speed: str | None, extra: list[str]) -> list[Point]:
             raise SceneError(g, "--grid takes key.path=v1,v2,...")
         k, vals = g.split("=", 1)
         axes.append((k.strip(), parse_list(vals, k.strip())))
+    return axes
+
+
+def points(axes: list[tuple[str, list[Any]]]) -> list[Point]:
+    """Every combination of the axes' values, (key.path, values) in grid order; no axes: one point."""
+    for k, values in axes:
+        if isinstance(values, (str, bytes)) or not hasattr(values, "__iter__"):
+            raise SceneError(k, f"give a list of values, not {values!r}")
+    axes = [(k, list(values)) for k, values in axes]
+    for k, values in axes:
+        if not values:
+            raise SceneError(k, "give at least one value")
     keys = [k for k, _ in axes]
     if len(set(keys)) != len(keys):
         raise SceneError(keys[0], "the same field appears twice in the grid")
@@ -100,7 +120,12 @@ def grid(power: str | None, speed: str | None, extra: list[str]) -> list[Point]:
 
 def resolve(scene_path: str | None, base_overrides: list[str], points: list[Point]) -> list[scene_mod.Scene]:
     """Validate every grid point before anything runs: a bad value fails the whole sweep with exit 2."""
-    return [scene_mod.load(scene_path, base_overrides + p.overrides) for p in points]
+    return resolve_tables(scene_mod.apply_overrides(scene_mod.read(scene_path), base_overrides), points)
+
+
+def resolve_tables(raw: dict[str, Any], points: list[Point]) -> list[scene_mod.Scene]:
+    """The scene of every grid point from the base scene's tables (as read, before defaults)."""
+    return [scene_mod.from_dict(scene_mod.set_values(raw, dict(p.values))) for p in points]
 
 
 def check_stability(scenes: list[scene_mod.Scene], beds: dict[str, bed_mod.BedData]) -> None:
@@ -161,7 +186,7 @@ def _run(out: Path, points: list[Point], scenes: list[scene_mod.Scene], jobs: in
             _run_one(s.to_dict(), str(beds[bed_mod.bed_key(s)].folder), str(folder))
             bar.update(1)
     else:
-        with ProcessPoolExecutor(max_workers=jobs, mp_context=get_context("spawn")) as pool:
+        with _workers_without_the_main_script(), ProcessPoolExecutor(max_workers=jobs, mp_context=get_context("spawn")) as pool:
             futs = {pool.submit(_run_one, s.to_dict(), str(beds[bed_mod.bed_key(s)].folder), str(folder)): folder for p, s, folder in todo}
             for fut in as_completed(futs):
                 try:
@@ -173,6 +198,23 @@ def _run(out: Path, points: list[Point], scenes: list[scene_mod.Scene], jobs: in
     table = collect(out, points, scenes)
     sweep_report.figures(out, table)
     return table
+
+
+@contextmanager
+def _workers_without_the_main_script() -> Iterator[None]:
+    """Spawned workers import the parent's __main__ again by its path, so a user's script that
+    calls slswf.sweep() without an `if __name__ == "__main__":` guard would run again in every
+    worker. The workers need only slswf (`_run_one`), so they start without it."""
+    main = sys.modules.get("__main__")
+    path = getattr(main, "__file__", None)
+    if path is None or getattr(main, "__spec__", None) is not None:  # run with -m: imported by name, harmless
+        yield
+        return
+    del main.__file__
+    try:
+        yield
+    finally:
+        main.__file__ = path
 
 
 def row(folder: Path, scene: scene_mod.Scene, point: Point) -> dict:

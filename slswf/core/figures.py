@@ -1,0 +1,31 @@
+"""Figures without pyplot: a `matplotlib.figure.Figure` needs no backend and is not registered with
+pyplot, so slswf never switches the backend of the program it runs in (a notebook keeps its inline
+display and shows a returned figure once) and nothing has to be closed."""
+from __future__ import annotations
+
+from io import BytesIO
+from pathlib import Path
+from typing import Any
+
+import matplotlib.figure
+
+
+class Figure(matplotlib.figure.Figure):
+    """A matplotlib Figure that shows itself in a notebook (IPython's inline display registers
+    itself only once pyplot is imported; slswf never imports pyplot)."""
+
+    def _repr_png_(self) -> bytes:
+        buf = BytesIO()
+        self.savefig(buf, format="png", dpi=110)
+        return buf.getvalue()
+
+
+def subplots(nrows: int = 1, ncols: int = 1, figsize: tuple[float, float] = (6, 4), **kw: Any) -> tuple[Figure, Any]:
+    """Like pyplot.subplots with constrained layout."""
+    fig = Figure(figsize=figsize, layout="constrained")
+    return fig, fig.subplots(nrows, ncols, **kw)
+
+
+def save(fig: Figure, path: Path, dpi: int = 130) -> Path:
+    fig.savefig(path, dpi=dpi)
+    return path
