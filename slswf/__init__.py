@@ -15,12 +15,13 @@ except PackageNotFoundError:  # running from a source tree without install
     __version__ = "0.0.0+source"
 
 _API = {"load_scene": "slswf.api", "run": "slswf.api", "sweep": "slswf.api", "Case": "slswf.api", "Sweep": "slswf.api",
-        "Scene": "slswf.scene", "SceneError": "slswf.core.errors", "RunError": "slswf.core.errors"}
+        "Scene": "slswf.scene", "SceneError": "slswf.core.errors", "RunError": "slswf.core.errors",
+        "Interrupted": "slswf.core.errors"}
 __all__ = ["__version__", *_API]
 
 if TYPE_CHECKING:
     from .api import Case, Sweep, load_scene, run, sweep  # noqa: F401
-    from .core.errors import RunError, SceneError  # noqa: F401
+    from .core.errors import Interrupted, RunError, SceneError  # noqa: F401
     from .scene import Scene  # noqa: F401
 
 

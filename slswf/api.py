@@ -20,13 +20,14 @@ from functools import cached_property
 from pathlib import Path
 from typing import Any, Union
 
+import numpy as np
 import pandas as pd
 
 from . import analysis, report, sweep_report
 from . import case as case_mod
 from . import scene as scene_mod
 from . import sweeps as sweep_mod
-from .casefolder import SUMMARY, read_summary
+from .casefolder import SUMMARY, failed_summary, read_summary
 from .core.errors import RunError, SceneError
 from .core.figures import Figure
 from .scene import Scene
@@ -51,6 +52,8 @@ def _tables(source: SceneLike, overrides: Overrides) -> dict[str, Any]:
         return scene_mod.set_values(raw, dict(overrides))
     if isinstance(overrides, str):
         overrides = [overrides]
+    if not isinstance(overrides, Iterable) or not all(isinstance(o, str) for o in overrides):
+        raise SceneError("overrides", 'give a dict {"laser.power": 4} or strings ["laser.power=4"]')
     return scene_mod.apply_overrides(raw, list(overrides))
 
 
@@ -69,7 +72,9 @@ def run(scene: SceneLike = None, out: str | Path | None = None, *, overrides: Ov
     A refusal (bad input, an unstable explicit time step, an effect the engine cannot run, an
     output folder that is not slswf's) raises SceneError before anything is written. A run that
     fails (a guard stopped it) leaves a failed summary.json and raises RunError, or with
-    check=False returns the Case for you to look at (`case.ok` is False, `case.error` says why)."""
+    check=False returns the Case for you to look at (`case.ok` is False, `case.error` says why).
+    A run stopped by SIGUSR1/SIGTERM raises slswf.Interrupted (a RunError) whatever `check`, once
+    its folder is written; running it again into the same folder continues from its checkpoint."""
     s = load_scene(scene, overrides)
     folder = Path(out) if out is not None else Path("runs") / s.name
     prepared = case_mod.prepare(s, progress=progress, engine=engine)
@@ -302,7 +307,9 @@ class Sweep:
     @property
     def cases(self) -> list[Case]:
         """Every case of the table, in its order (failed ones too: look at `.ok`)."""
-        return [Case(self.folder / d) for d in self.table["case_dir"]]
+        return [Case(self.folder / d) if (self.folder / d / SUMMARY).is_file()
+                else Case(self.folder / d, _summary=failed_summary("no summary.json: the case did not finish"))
+                for d in self.table["case_dir"]]
 
     def case(self, **values: float) -> Case:
         """The case of one grid point: sw.case(power_W=4, speed_m_s=0.5)."""
@@ -310,7 +317,8 @@ class Sweep:
         for k, v in values.items():
             if k not in t.columns:
                 raise KeyError(f"sweep.csv has no column {k!r}")
-            t = t[t[k] == v]
+            col = t[k]
+            t = t[np.isclose(col, v, rtol=1e-9, atol=0)] if pd.api.types.is_numeric_dtype(col) else t[col == v]
         if len(t) != 1:
             raise KeyError(f"{len(t)} cases match {values}")
         return Case(self.folder / t["case_dir"].iloc[0])

@@ -1,6 +1,7 @@
 """One case from scene to case folder: validate, bed, time step, run, analyse, report."""
 from __future__ import annotations
 
+import signal
 import traceback
 from contextlib import ExitStack
 from pathlib import Path
@@ -13,12 +14,12 @@ from . import vtk_series
 from .analysis import Case
 from .casefolder import SUMMARY, atomic_write, claim, exclusive, failed_summary, read_summary, remove_ours, write_json
 from .core.paths import check_path
-from .core.errors import RunError, SceneError
+from .core.errors import Interrupted, RunError, SceneError
 from .effects import LOSSES, REGISTRY, SOURCES
 from .core.units import kelvin_to_celsius
 from .deck import run_deck
-from .engines import (CHECKPOINT_FOLDER, Engine, Interrupted, build_bed, engine_class, load_checkpoint, refuse_unsupported,
-                      remove_checkpoint, run_engine, run_key)
+from .engines import (CHECKPOINT_FOLDER, Engine, build_bed, engine_class, load_checkpoint, refuse_unsupported,
+                      remove_checkpoint, run_engine, run_key, stop_signals)
 from .model import Model
 from .report import FIGURES, case_figures
 from .scene import Scene
@@ -26,6 +27,8 @@ from .stability import Timestep, check_scene, choose
 
 # files a run writes; a rerun into the same folder removes them first, so that nothing stale
 # (above all an old "ok" summary) stands beside new results
+# the files a resumed run goes on writing (the rest it writes anew at the end)
+RESUMED_FILES = ["in.lammps", "log.lammps", "dump.lammpstrj", "bed.bpm.data"]
 RUN_FILES = ["timeseries.csv", "ledger.csv", "particles.csv", "dump.lammpstrj", "run.json", "traceback.txt",
              "in.lammps", "log.lammps", "bed.bpm.data", "in.liggghts", "log.liggghts", "stdout.liggghts", "dump.liggghts",
              "exposure.liggghts", "bed.liggghts.data", "reference.json"]
@@ -55,7 +58,8 @@ def run(scene: Scene, out: Path, bed: bed_mod.BedData | None = None, progress: b
     engine_cls.refuse(model)
     eng: Engine = engine_cls(model, ts)
     out = check_path(out, "--out").resolve()
-    key = run_key(run_deck(model, ts, __version__), model.bed.xyz, model.bed.radius, model.t_initial, engine)
+    key = run_key([scene.to_toml(), run_deck(model, ts, __version__), engine, eng.version(), str(eng.ranks)],
+                  [model.bed.xyz, model.bed.radius, model.t_initial])
     if eng.rank != 0:  # rank 0 alone owns and writes the folder; its refusal stops every rank
         if not eng.agree(True):
             raise SceneError("--out", f"rank 0 refused {out} (its message says why)")
@@ -73,8 +77,9 @@ def run(scene: Scene, out: Path, bed: bed_mod.BedData | None = None, progress: b
             raise refusal or SceneError("--out", f"another rank could not take part in the run into {out}")
         old = read_summary(out) or {}
         resume = _resumable(out, key, eng)
-        if resume is not None:  # a stopped run continues: its files so far stay
-            remove_ours(out, [SUMMARY, "traceback.txt"])
+        if resume is not None:  # a stopped run continues: its deck, log and dump so far stay
+            remove_ours(out, [SUMMARY] + [f for f in RUN_FILES if f not in RESUMED_FILES]
+                        + [f for e in REGISTRY.values() for f in e.outputs])
         else:
             remove_ours(out, [SUMMARY] + RUN_FILES + [f for e in REGISTRY.values() for f in e.outputs])  # no old "ok" beside new files
             remove_checkpoint(out)
@@ -101,30 +106,41 @@ def _resumable(out: Path, key: str, eng: Engine) -> dict | None:
 
 def _run(scene: Scene, out: Path, model: Model, ts: Timestep, eng: Engine, engine: str, progress: bool,
          key: str = "", resume: dict | None = None) -> dict:
+    """The run and its analysis, with SIGUSR1/SIGTERM recorded rather than fatal: in the engine they
+    checkpoint and stop it; after it they let the case finish. Either way the case folder is
+    written whole, then Interrupted tells the caller to stop. A checkpoint survives only an
+    interruption (a checkpoint that led to a failure would fail again)."""
     root = eng.rank == 0
     base = {"engine": engine, "engine_version": eng.version(), "particles": model.bed.n, "timestep_s": ts.dt, "steps": ts.steps}
-    try:
-        info = run_engine(eng, model, ts, out, progress=progress, key=key, resume=resume)
-        if not root:
-            eng.barrier()  # wait while rank 0 analyses
-            return {"status": "worker", "rank": info["rank"]}
-        remove_checkpoint(out)  # the run is whole: nothing to continue
-        write_json(out / "run.json", {**info, "engine": engine, "limits": [l.__dict__ for l in ts.limits]})
-        summary = summarise(out, info, model, ts, engine)
-    except Exception as e:  # a failed case is recorded, never half-reported
-        if not root:
+    with stop_signals() as schedule:
+        try:
+            info = run_engine(eng, model, ts, out, progress=progress, key=key, resume=resume, schedule=schedule)
+            if not root:
+                eng.barrier()  # wait while rank 0 analyses
+                summary = {"status": "worker", "rank": info["rank"]}
+            else:
+                write_json(out / "run.json", {**info, "engine": engine, "limits": [l.__dict__ for l in ts.limits]})
+                summary = summarise(out, info, model, ts, engine)
+        except Exception as e:  # a failed case is recorded, never half-reported
+            if not root:
+                eng.barrier()
+                summary = {"status": "worker", "error": str(e)}
+            else:
+                msg = str(e) if isinstance(e, RunError) else f"{type(e).__name__}: {e}"
+                if not isinstance(e, RunError):
+                    atomic_write(out / "traceback.txt", traceback.format_exc())
+                summary = failed_summary(msg, **base)
+                state = load_checkpoint(out, key) if isinstance(e, Interrupted) and eng.checkpoints else None
+                if state is not None:
+                    summary["checkpoint"] = {"step": state["step"], "time_s": state["time_s"], "folder": CHECKPOINT_FOLDER}
+        if root:
+            write_json(out / SUMMARY, summary)
+            if "checkpoint" not in summary:
+                remove_checkpoint(out)  # whole, or failed for good: nothing to continue
             eng.barrier()
-            return {"status": "worker", "error": str(e)}
-        msg = str(e) if isinstance(e, RunError) else f"{type(e).__name__}: {e}"
-        if not isinstance(e, RunError):
-            atomic_write(out / "traceback.txt", traceback.format_exc())
-        summary = failed_summary(msg, **base)
-        if isinstance(e, Interrupted) and eng.checkpoints:
-            state = load_checkpoint(out, key)
-            if state is not None:
-                summary["checkpoint"] = {"step": state["step"], "time_s": state["time_s"], "folder": CHECKPOINT_FOLDER}
-    write_json(out / SUMMARY, summary)
-    eng.barrier()
+    if schedule.signal is not None:
+        name = signal.Signals(schedule.signal).name
+        raise Interrupted(summary.get("error") or f"stopped by {name} after the case finished (its results are complete)", out)
     return summary
 
 

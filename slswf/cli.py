@@ -13,7 +13,7 @@ from pathlib import Path
 import click
 
 from . import __version__
-from .core.errors import SceneError
+from .core.errors import Interrupted, SceneError
 
 SCENE_ARG = click.argument("scene", required=False, type=click.Path(dir_okay=False))
 SET_OPT = click.option("--set", "overrides", multiple=True, metavar="KEY.PATH=VALUE",
@@ -66,13 +66,24 @@ def main() -> None:
               help="lammps: in-process LAMMPS; reference: numpy implementation of the paper's equations; liggghts: LIGGGHTS 3.8.")
 @click.option("--quiet", is_flag=True, help="No progress bars.")
 def run(scene, out, overrides, engine, quiet):
-    """Run one case and write its case folder (summary.json, timeseries.csv, dumps, figures)."""
+    """Run one case and write its case folder (summary.json, timeseries.csv, dumps, figures).
+
+    A case stopped by SIGUSR1/SIGTERM, or killed after a checkpoint (numerics.checkpoint_interval,
+    seconds of wall time), continues from its last checkpoint when run again into the same folder
+    with the same scene."""
     from . import api
 
+    stopped = None
     try:
         result = api.run(scene, out, overrides=list(overrides), engine=engine, progress=not quiet, check=False)
     except SceneError as e:  # bad input, an unstable step, an unsupported effect; the output folder
         _fail(e)
+    except Interrupted as e:  # a signal: the case folder is written (failed with a checkpoint, or finished)
+        stopped = e
+        result = api.Case(e.folder) if e.folder is not None else None
+        if result is None or not result.ok:
+            click.echo(f"case stopped: {e}", err=True)
+            sys.exit(1)
     out, summary = result.folder, result.summary
     if summary["status"] == "worker":  # another MPI rank: rank 0 reports
         return
@@ -89,6 +100,11 @@ def run(scene, out, overrides, engine, quiet):
         f"  fused ({what}) {f['particles']} particles, {f['area_m2'] * 1e6:.3f} mm2 (width {f['width_m'] * 1e3:.3f} mm, depth {f['depth_m'] * 1e3:.3f} mm) at {f['taken_at_s'] * 1e3:.1f} ms, {bead}\n"
         f"  energy: absorbed {e['laser_absorbed_J'] * 1e3:.3f} mJ, balance error {e['balance_error']:.1e}"
     )
+    resumed = result.run_info.get("resumed_from_step")
+    if resumed:
+        click.echo(f"  continued from the checkpoint at step {resumed} of {summary['steps']}")
+    if stopped is not None:
+        click.echo(f"note: {stopped}", err=True)
     for w in summary.get("warnings", []):
         click.echo(f"warning: {w}", err=True)
 
@@ -143,6 +159,10 @@ def sweep(scene, power, speed, grids, out, jobs, force, scheduler, partition, ti
         result = api.sweep(scene, grid=dict(axes), out=out, overrides=list(overrides), jobs=jobs, force=force, progress=not quiet)
     except SceneError as e:
         _fail(e)
+    except Interrupted as e:
+        click.echo(f"sweep stopped by a signal: {e}\nrun the same command again to continue (finished cases are kept, "
+                   f"stopped ones continue from their checkpoints)", err=True)
+        sys.exit(1)
     out, table = result.folder, result.table
     cols = ["power_W", "speed_m_s", "status", "peak_temperature_C", "fused_particles", "fused_area_m2", "energy_balance_error", "wall_time_s"]
     click.echo(table[cols].to_string(index=False))

@@ -1,6 +1,8 @@
 """Figures of a case folder: what a person would rather look at than read."""
 from __future__ import annotations
 
+import os
+
 from pathlib import Path
 
 import numpy as np
@@ -55,7 +57,10 @@ def draw_temperature_field(case: Case):
 def temperature_movie(case: Case, path: Path, fps: int = 10) -> Path | None:
     """`output.movie`: the temperature field from above at every dump frame, an animated GIF (one
     colour scale for the whole run; cyan: at or above T_s; white cross: the beam). The image is
-    updated in place, frame by frame, on a layout fixed after the first frame."""
+    updated in place, frame by frame, on a layout fixed after the first frame. The top view is the
+    one of the end of the run (which particle shows where): on a moving bed, as in
+    temperature_field.png, positions are the final ones. Written under a temporary name, then
+    renamed."""
     if not case.frames:
         return None
     vmin = case.scene.bed.temperature
@@ -91,7 +96,12 @@ def temperature_movie(case: Case, path: Path, fps: int = 10) -> Path | None:
     show(first)
     fig.canvas.draw()  # lay out once (constrained), then keep that layout for every frame
     fig.set_layout_engine("none")
-    FuncAnimation(fig, show, frames=case.frames, cache_frame_data=False).save(path, writer=PillowWriter(fps=fps))
+    part = path.with_name(f".{path.stem}.part{path.suffix}")  # the writer takes the format from the suffix
+    try:
+        FuncAnimation(fig, show, frames=case.frames, cache_frame_data=False).save(part, writer=PillowWriter(fps=fps))
+        os.replace(part, path)
+    finally:
+        part.unlink(missing_ok=True)
     return path
 
 

@@ -22,7 +22,7 @@ from . import case
 from . import scene as scene_mod
 from . import sweep_report
 from .casefolder import atomic_write, claim, exclusive, failed_summary, read_summary, write_json
-from .core.errors import SceneError
+from .core.errors import Interrupted, SceneError
 from .core.progress import bar as progress_bar
 from .core.paths import check_path
 from .effects import REGISTRY
@@ -191,6 +191,9 @@ def _run(out: Path, points: list[Point], scenes: list[scene_mod.Scene], jobs: in
             for fut in as_completed(futs):
                 try:
                     fut.result()
+                except Interrupted:  # a signal: the case wrote its folder; stop the sweep (a rerun continues)
+                    pool.shutdown(wait=True, cancel_futures=True)
+                    raise
                 except Exception as e:  # a crashed worker still leaves a failed record
                     write_json(futs[fut] / "summary.json", failed_summary(f"{type(e).__name__}: {e}"))
                 bar.update(1)
@@ -206,15 +209,14 @@ def _workers_without_the_main_script() -> Iterator[None]:
     calls slswf.sweep() without an `if __name__ == "__main__":` guard would run again in every
     worker. The workers need only slswf (`_run_one`), so they start without it."""
     main = sys.modules.get("__main__")
-    path = getattr(main, "__file__", None)
-    if path is None or getattr(main, "__spec__", None) is not None:  # run with -m: imported by name, harmless
-        yield
-        return
-    del main.__file__
+    hidden = {k: getattr(main, k) for k in ("__file__", "__spec__") if getattr(main, k, None) is not None}
+    for k in hidden:  # a script by its path, or a module run with -m by its name
+        setattr(main, k, None)
     try:
         yield
     finally:
-        main.__file__ = path
+        for k, v in hidden.items():
+            setattr(main, k, v)
 
 
 def row(folder: Path, scene: scene_mod.Scene, point: Point) -> dict:

@@ -57,7 +57,7 @@ def write(case: Case) -> list[Path]:
             entries.append(f'    <DataSet timestep="{frame.time!r}" group="" part="0" file={quoteattr(name)}/>')
         (tmp / COLLECTION).write_text('<?xml version="1.0"?>\n<VTKFile type="Collection" version="0.1" byte_order="LittleEndian">\n'
                                       "  <Collection>\n" + "\n".join(entries) + "\n  </Collection>\n</VTKFile>\n")
-        remove(case.folder)
+        remove(case.folder, building=tmp)
         if target.exists():
             raise RunError(f"{target} holds files slswf did not write: move them away to write the VTK series")
         tmp.rename(target)
@@ -67,8 +67,12 @@ def write(case: Case) -> list[Path]:
     return [target / COLLECTION]
 
 
-def remove(folder: Path) -> None:
-    """Remove a series of ours (its .vtu files and collection); a folder holding anything else stays."""
+def remove(folder: Path, building: Path | None = None) -> None:
+    """Remove a series of ours (its .vtu files and collection) and any half-built one a killed run
+    left (.vtk.*); a folder holding anything else stays."""
+    for half in Path(folder).glob(f".{FOLDER}.*"):
+        if half.is_dir() and not half.is_symlink() and half != building:
+            shutil.rmtree(half, ignore_errors=True)
     target = Path(folder) / FOLDER
     if target.is_symlink():
         target.unlink()

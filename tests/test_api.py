@@ -147,3 +147,13 @@ def test_a_script_without_a_main_guard_sweeps_on_two_processes(tmp_path):
     res = subprocess.run([sys.executable, "study.py"], cwd=tmp_path, capture_output=True, text=True, timeout=600)
     assert res.returncode == 0, res.stderr
     assert res.stdout.count("the script ran") == 1 and "['ok', 'ok']" in res.stdout, res.stdout + res.stderr
+
+
+def test_numpy_values_and_bad_override_types():
+    path = np.array([[0.8e-3, 0.3e-3], [0.2e-3, 0.3e-3]])
+    s = slswf.load_scene(overrides={**SMALL, "laser.path": path, "laser.power": np.float32(4.5)})
+    assert s.laser.path == [(0.8e-3, 0.3e-3), (0.2e-3, 0.3e-3)] and s.laser.power == 4.5
+    for bad in (5, [4]):
+        with pytest.raises(slswf.SceneError) as err:
+            slswf.load_scene(overrides=bad)
+        assert err.value.field == "overrides"

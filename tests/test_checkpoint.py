@@ -57,8 +57,9 @@ def run_in_process(args: list[str], out: Path) -> dict:
     return json.loads((out / "summary.json").read_text())
 
 
-def assert_same_run(a: Path, b: Path, rel: float = 1e-10) -> None:
-    """Every per-particle, ledger and time-series value to `rel`, the dump frames, the summary."""
+def assert_same_run(a: Path, b: Path, rel: float = 0.0) -> None:
+    """Every per-particle, ledger and time-series value to `rel` (0: bit for bit as written), the
+    dump frames, the summary."""
     for name in ("particles.csv", "ledger.csv", "timeseries.csv"):
         x, y = pd.read_csv(a / name), pd.read_csv(b / name)
         assert list(x.columns) == list(y.columns) and x.shape == y.shape, name
@@ -71,7 +72,7 @@ def assert_same_run(a: Path, b: Path, rel: float = 1e-10) -> None:
     assert sb["status"] == "ok", sb["error"]
     for k in ("peak_temperature_K", "time_of_peak_s", "fused", "energy", "melt"):
         if k in sa:
-            assert sb[k] == pytest.approx(sa[k], rel=rel), k
+            assert sb[k] == (pytest.approx(sa[k], rel=rel) if rel else sa[k]), k
 
 
 def test_kill_9_mid_run_then_rerun_equals_an_uninterrupted_run(tmp_path):
@@ -82,7 +83,8 @@ def test_kill_9_mid_run_then_rerun_equals_an_uninterrupted_run(tmp_path):
     assert rc == -signal.SIGKILL
     assert not (cut / "summary.json").exists() and (cut / "checkpoint" / "restart.lammps").is_file()
     step = json.loads((cut / "checkpoint" / "state.json").read_text())["step"]
-    run_in_process([*MELTING, *EVERY_OUTPUT], cut)
+    res = CliRunner().invoke(main, ["run", "--quiet", *MELTING, *EVERY_OUTPUT, "--out", str(cut)])
+    assert res.exit_code == 0 and "continued from the checkpoint at step" in res.output, res.output + res.stderr
     info = json.loads((cut / "run.json").read_text())
     assert info["resumed_from_step"] >= step > 0
     assert_same_run(whole, cut)
@@ -109,15 +111,42 @@ def test_sigusr1_checkpoints_and_stops_and_a_rerun_continues(tmp_path):
     assert_same_run(whole, cut)
 
 
+def test_a_signal_after_the_engine_lets_the_case_finish_and_keeps_nothing_to_continue(tmp_path, monkeypatch):
+    """SIGUSR1 during the analysis (figures): the case is written whole and ok, no checkpoint is
+    left, and the caller is told to stop (slswf.Interrupted) with the folder."""
+    import slswf
+    from slswf import case as case_mod
+
+    drawn = case_mod.case_figures
+
+    def figures_then_signal(case, series):
+        os.kill(os.getpid(), signal.SIGUSR1)  # recorded, not fatal
+        return drawn(case, series)
+
+    monkeypatch.setattr(case_mod, "case_figures", figures_then_signal)
+    out = tmp_path / "c"
+    with pytest.raises(slswf.Interrupted, match="after the case finished") as stop:
+        slswf.run(slswf.load_scene(overrides=["numerics.checkpoint_interval=0", *[a for a in SMALL if a != "--set"]]), out,
+                  progress=False)
+    assert stop.value.folder == out
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["status"] == "ok" and not (out / "checkpoint").exists()
+    assert (out / "figures" / "temperature_field.png").is_file()
+
+
 def test_a_checkpoint_of_another_scene_is_not_continued(tmp_path):
     cut = tmp_path / "cut"
     stop_at_segment(slswf_process([*SMALL, *EVERY_OUTPUT, "--set", "laser.power=5", "--out", str(cut)]), cut, 20,
                     signal.SIGKILL)
-    four = [*SMALL, *EVERY_OUTPUT, "--set", "laser.power=4"]
+    four = [*SMALL, *EVERY_OUTPUT, "--set", "laser.power=4"]  # a value of the deck
     run_in_process(four, cut)
     assert json.loads((cut / "run.json").read_text())["resumed_from_step"] is None
     run_in_process(four, tmp_path / "whole")
     assert_same_run(tmp_path / "whole", cut)
+    # a value that is in no deck line (the fusion criterion) also starts the case again
+    stop_at_segment(slswf_process([*SMALL, *EVERY_OUTPUT, "--out", str(cut)]), cut, 20, signal.SIGKILL)
+    run_in_process([*SMALL, *EVERY_OUTPUT, "--set", "material.sintering_temperature=470"], cut)
+    assert json.loads((cut / "run.json").read_text())["resumed_from_step"] is None
 
 
 @pytest.mark.slow

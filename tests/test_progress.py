@@ -61,3 +61,17 @@ def test_a_cold_sweep_piped_to_a_file_writes_a_few_lines(tmp_path):
     assert any(ln.startswith("pouring bed:") for ln in lines), res.stderr
     assert [ln.split(",")[0] for ln in lines if ln.startswith("sweep:")] == ["sweep:  50% 1/2 case", "sweep: 100% 2/2 case"]
     assert len(lines) <= 13, res.stderr
+
+
+def test_time_left_after_a_resume_counts_only_this_process_work(monkeypatch):
+    """A run resumed at half way: the rate comes from the outputs done here, not from the start."""
+    import io
+
+    from slswf.core import progress
+
+    clock = iter([100.0, 101.0])
+    monkeypatch.setattr(progress.time, "monotonic", lambda: next(clock))
+    buf = io.StringIO()
+    bar = progress.LineProgress(10, "case", "output", initial=5, file=buf)
+    bar.update(1)  # one output in one second, four left
+    assert "1.0 s elapsed, 4.0 s left" in buf.getvalue(), buf.getvalue()

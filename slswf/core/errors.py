@@ -16,3 +16,15 @@ class StabilityError(SceneError):
 
 class RunError(RuntimeError):
     """A run stopped by a guard (NaN, impossible temperature, lost atoms) or by the engine."""
+
+
+class Interrupted(RunError):
+    """A run asked to stop by a signal (SIGUSR1, SIGTERM): its case folder is written (failed with a
+    checkpoint to continue from, or finished), and the caller should stop too."""
+
+    def __init__(self, message: str, folder=None):
+        super().__init__(message)
+        self.folder = folder  # the case folder, when known
+
+    def __reduce__(self):  # keeps the folder across processes (a sweep's workers)
+        return type(self), (str(self), self.folder)

@@ -15,7 +15,7 @@ class LineProgress:
 
     def __init__(self, total: float, desc: str, unit: str, initial: float = 0.0, file: IO[str] | None = None, every: float = 0.1):
         self.total, self.desc, self.unit = float(total), desc, unit
-        self.n = float(initial)
+        self.n = self.n0 = float(initial)  # n0: done before this process (a resumed run): not in the rate
         self.file = file or sys.stderr
         self.start = time.monotonic()
         self.step = max(self.total * every, 1.0) if unit in ("case", "rung") else self.total * every  # items: one line each
@@ -38,7 +38,8 @@ class LineProgress:
     def _line(self) -> None:
         elapsed = time.monotonic() - self.start
         done = min(self.n / self.total, 1.0) if self.total else 1.0
-        left = elapsed * (1 - done) / done if done > 0 else float("nan")
+        here = self.n - self.n0
+        left = elapsed * (self.total - self.n) / here if here > 0 else float("nan")
         n = f"{self.n:.4g}/{self.total:.4g} {self.unit}"
         self.file.write(f"{self.desc}: {100 * done:3.0f}% {n}, {elapsed:.1f} s elapsed, {left:.1f} s left{' ' + self.postfix if self.postfix else ''}\n")
         self.file.flush()

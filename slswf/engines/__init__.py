@@ -5,7 +5,7 @@ from __future__ import annotations
 
 from ..core.errors import SceneError
 from .base import Engine, Final, Segment, refuse_unsupported
-from .checkpoint import FOLDER as CHECKPOINT_FOLDER, Interrupted, load as load_checkpoint, remove as remove_checkpoint, run_key
+from .checkpoint import FOLDER as CHECKPOINT_FOLDER, load as load_checkpoint, remove as remove_checkpoint, run_key, stop_signals
 from .driver import run as run_engine
 from .lammps.engine import LammpsEngine
 from .lammps.mpi import mpi_rank, mpiexec_path
@@ -23,4 +23,4 @@ def engine_class(name: str) -> type[Engine]:
         raise SceneError("--engine", f"unknown engine {name!r} (known: {', '.join(ENGINES)})") from None
 
 
-__all__ = ["CHECKPOINT_FOLDER", "Interrupted", "load_checkpoint", "remove_checkpoint", "run_key", "ENGINES", "Engine", "Final", "Segment", "build_bed", "engine_class", "run_engine", "mpi_rank", "mpiexec_path", "refuse_unsupported"]
+__all__ = ["CHECKPOINT_FOLDER", "load_checkpoint", "remove_checkpoint", "run_key", "stop_signals", "ENGINES", "Engine", "Final", "Segment", "build_bed", "engine_class", "run_engine", "mpi_rank", "mpiexec_path", "refuse_unsupported"]

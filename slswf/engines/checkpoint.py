@@ -15,16 +15,20 @@ Checkpoints are written every `numerics.checkpoint_interval` seconds of wall tim
 every output) and, whatever that setting, when the process receives SIGUSR1 or SIGTERM (Slurm
 sends SIGUSR1 ahead of the time limit with `--signal`, SIGTERM when it preempts a job): the run
 then writes a last checkpoint at the end of the segment it is in and stops with a failed
-summary that says to rerun."""
+summary that says to rerun. The checkpoint and state.json are synced to disk before the rename.
+A checkpoint survives only an interruption: a finished case, or one that failed otherwise,
+removes it (slswf/case.py)."""
 from __future__ import annotations
 
 import hashlib
 import json
+import os
 import shutil
 import signal
 import threading
 import time
 from contextlib import contextmanager
+from functools import lru_cache
 from pathlib import Path
 from typing import Any, Iterator
 
@@ -32,7 +36,6 @@ import numpy as np
 
 from .. import __version__
 from ..casefolder import atomic_write
-from ..core.errors import RunError
 
 FOLDER = "checkpoint"
 NEW = "checkpoint.new"
@@ -40,20 +43,30 @@ OLD = "checkpoint.old"
 STATE = "state.json"
 RESTART = "restart.lammps"
 SIGNALS = (signal.SIGUSR1, signal.SIGTERM)
+REQUIRED = {"key", "segment", "step", "time_s", "rows", "wall_time_s", "engine", "works"}
 
 
-class Interrupted(RunError):
-    """The run was asked to stop and wrote a checkpoint first."""
-
-
-def run_key(deck: str, xyz: np.ndarray, radius: np.ndarray, t_initial: np.ndarray, engine: str) -> str:
-    """What a checkpoint must agree with to be continued: the deck (scene values, time step,
-    steps, effects), the bed, the initial temperatures, the engine and slswf's version."""
+@lru_cache(maxsize=1)
+def source_digest() -> str:
+    """slswf's own code and templates as installed: a checkpoint is continued by the code that wrote it."""
+    root = Path(__file__).resolve().parents[1]
     h = hashlib.sha256()
-    for part in (deck.encode(), engine.encode(), __version__.encode()):
-        h.update(part)
+    for p in sorted(root.rglob("*")):
+        if p.suffix in (".py", ".lmp") and "__pycache__" not in p.parts:
+            h.update(str(p.relative_to(root)).encode())
+            h.update(p.read_bytes())
+    return h.hexdigest()
+
+
+def run_key(texts: list[str], arrays: list[np.ndarray]) -> str:
+    """What a checkpoint must agree with to be continued: the texts (the resolved scene, the deck,
+    the engine and its version, the number of ranks) and arrays (the bed, the initial
+    temperatures), slswf's version and its code."""
+    h = hashlib.sha256()
+    for part in (*texts, __version__, source_digest()):
+        h.update(part.encode())
         h.update(b"\0")
-    for a in (xyz, radius, t_initial):
+    for a in arrays:
         h.update(np.ascontiguousarray(a, dtype=np.float64).tobytes())
     return h.hexdigest()
 
@@ -66,7 +79,9 @@ def load(folder: Path, key: str) -> dict | None:
             state = json.loads((d / STATE).read_text())
         except (OSError, ValueError):
             continue
-        if state.get("key") == key and (d / RESTART).is_file():
+        if not isinstance(state, dict) or not REQUIRED <= set(state):
+            continue
+        if state["key"] == key and (d / RESTART).is_file():
             state["folder"] = name
             return state
     return None
@@ -95,7 +110,9 @@ def prepare_new(folder: Path) -> Path:
 def commit(folder: Path, state: dict[str, Any]) -> None:
     """Write state.json into `checkpoint.new/` and rename it into place (rank 0)."""
     folder = Path(folder)
+    _fsync(folder / NEW / RESTART)  # on disk before the state that points to it
     atomic_write(folder / NEW / STATE, json.dumps(state, indent=1))
+    _fsync(folder / NEW / STATE)
     if (folder / FOLDER).exists():
         if (folder / OLD).exists():
             shutil.rmtree(folder / OLD)
@@ -103,6 +120,14 @@ def commit(folder: Path, state: dict[str, Any]) -> None:
     (folder / NEW).rename(folder / FOLDER)
     if (folder / OLD).exists():
         shutil.rmtree(folder / OLD)
+
+
+def _fsync(path: Path) -> None:
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
 
 
 class Schedule:
@@ -121,9 +146,12 @@ class Schedule:
 
 
 @contextmanager
-def stop_signals(schedule: Schedule) -> Iterator[Schedule]:
-    """While a run goes on, SIGUSR1 and SIGTERM ask it to checkpoint and stop at the end of the
-    segment it is in (only the main thread may take signals: elsewhere this does nothing)."""
+def stop_signals() -> Iterator[Schedule]:
+    """While a case runs (engine and analysis), SIGUSR1 and SIGTERM are recorded instead of
+    killing the process: the engine checkpoints and stops at the end of the segment under way;
+    after the engine they let the case finish. The caller stops once the case is written (only
+    the main thread may take signals: elsewhere this records nothing)."""
+    schedule = Schedule(None)
     if threading.current_thread() is not threading.main_thread():
         yield schedule
         return

@@ -10,19 +10,22 @@ from pathlib import Path
 from ..core.progress import bar as progress_bar
 from ..model import Model
 from ..stability import Timestep
-from .checkpoint import NEW, Interrupted, Schedule, commit, prepare_new, stop_signals
+from ..core.errors import Interrupted
+from .checkpoint import NEW, Schedule, commit, prepare_new
 from .base import Engine
 from .records import ledger_row, write_ledger, write_particles
 
 
 def run(engine: Engine, model: Model, ts: Timestep, folder: Path, progress: bool = False, key: str = "",
-        resume: dict | None = None) -> dict:
+        resume: dict | None = None, schedule: Schedule | None = None) -> dict:
     """Run the case into `folder`; returns the run info (run.json). With `resume` (a checkpoint's
-    state, see slswf/engines/checkpoint.py) it continues from that checkpoint."""
+    state, see slswf/engines/checkpoint.py) it continues from that checkpoint. `schedule` says
+    when to checkpoint and records a stop signal (checkpoint.stop_signals)."""
     folder = Path(folder).resolve()
     works = [w for w in (e.between_segments(model) for e in model.effects) if w is not None]
     segments = ts.segments()
-    schedule = Schedule(model.scene.numerics.checkpoint_interval)
+    schedule = schedule or Schedule(None)
+    schedule.interval = model.scene.numerics.checkpoint_interval
     t_wall = time.perf_counter()
     used = 0.0  # wall time of the runs before the checkpoint this one continues from
     try:
@@ -35,17 +38,16 @@ def run(engine: Engine, model: Model, ts: Timestep, folder: Path, progress: bool
                 work.restore(engine, saved)
         bar = progress_bar(len(segments), model.scene.name, "output", enabled=progress and engine.rank == 0,
                            bar_format="{l_bar}{bar}| {n}/{total} outputs [{elapsed}<{remaining}] {postfix}", initial=first)
-        with stop_signals(schedule):
-            for i in range(first, len(segments)):
-                seg = engine.advance(segments[i])
-                for work in works:
-                    work(engine, seg.time)
-                rows.append(ledger_row(seg))
-                bar.update(1)
-                bar.set_postfix_str(f"t={seg.time * 1e3:.2f} ms Tmax={seg.t_max:.1f} K")
-                if i + 1 < len(segments):
-                    _checkpoint_if_asked(engine, schedule, folder, key, i + 1, rows, works,
-                                         used + time.perf_counter() - t_wall, seg.time, ts)
+        for i in range(first, len(segments)):
+            seg = engine.advance(segments[i])
+            for work in works:
+                work(engine, seg.time)
+            rows.append(ledger_row(seg))
+            bar.update(1)
+            bar.set_postfix_str(f"t={seg.time * 1e3:.2f} ms Tmax={seg.t_max:.1f} K")
+            if i + 1 < len(segments):
+                _checkpoint_if_asked(engine, schedule, folder, key, i + 1, rows, works,
+                                     used + time.perf_counter() - t_wall, seg.time, ts)
         bar.close()
         final = engine.finish()
         version = engine.version()
@@ -70,22 +72,34 @@ def _checkpoint_if_asked(engine: Engine, schedule: Schedule, folder: Path, key: 
     if not engine.checkpoints:
         if asked:
             raise Interrupted(f"interrupted by a signal at t = {t:.6g} s; the {engine.name} engine writes no "
-                                         f"checkpoints: a rerun starts the case again")
+                              f"checkpoints: a rerun starts the case again")
         return
     if not (asked or not engine.agree(not schedule.due())):
         return
-    if engine.rank == 0:
-        prepare_new(folder)
-    engine.barrier()
-    state = {"key": key, "segment": segment, "step": sum(ts.segments()[:segment]), "time_s": t, "rows": rows,
-             "wall_time_s": wall, "engine": engine.checkpoint(folder / NEW),
-             "works": [w.state() for w in works]}
-    if engine.rank == 0:
-        commit(folder, state)
-    engine.barrier()
+    failed = _on_rank_0(engine, lambda: prepare_new(folder))  # every rank learns of a failure: no rank waits for ever
+    if failed is None:
+        state = {"key": key, "segment": segment, "step": sum(ts.segments()[:segment]), "time_s": t, "rows": rows,
+                 "wall_time_s": wall, "engine": engine.checkpoint(folder / NEW),
+                 "works": [w.state() for w in works]}
+        failed = _on_rank_0(engine, lambda: commit(folder, state))
+    if failed is not None:
+        raise RuntimeError(f"cannot write a checkpoint into {folder}: {failed}")
     schedule.written()
     if asked:
         name = signal.Signals(schedule.signal).name if schedule.signal is not None else "a signal on another rank"
         raise Interrupted(f"interrupted by {name} at t = {t:.6g} s (step {state['step']} of {ts.steps}): a "
-                                     f"checkpoint was written; run the case again (or `slswf resubmit` its batch) to "
-                                     f"continue from it")
+                          f"checkpoint was written; run the case again (or `slswf resubmit` its batch) to "
+                          f"continue from it")
+
+
+def _on_rank_0(engine: Engine, work) -> str | None:
+    """Do `work` on rank 0; every rank returns the same: None, or rank 0's error."""
+    error = None
+    if engine.rank == 0:
+        try:
+            work()
+        except OSError as e:
+            error = f"{type(e).__name__}: {e}"
+    if engine.agree(error is None):
+        return None
+    return error or "rank 0 could not write it"

@@ -11,7 +11,7 @@ from .. import bed as bed_mod
 from .. import case
 from .. import scene as scene_mod
 from ..casefolder import failed_summary, write_json
-from ..core.errors import SceneError
+from ..core.errors import Interrupted, SceneError
 from .slurm import load_manifest
 from ..engines import mpi_rank
 
@@ -55,6 +55,9 @@ def main(argv: list[str] | None = None) -> int:
     except SceneError as e:  # the folder was refused (every rank stops, see slswf.case.run)
         print(f"{folder}: refused: {e}", file=sys.stderr)
         return 2
+    except Interrupted as e:  # a signal (Slurm's time limit): the folder is written; resubmit continues
+        print(f"{folder}: stopped: {e}", file=sys.stderr)
+        return 1
     if summary.get("status") == "worker":
         return 1 if summary.get("error") else 0
     print(f"{folder}: {summary['status']}" + (f": {summary['error']}" if summary.get("error") else ""))

@@ -41,7 +41,7 @@ class LammpsEngine:
     def __init__(self, model: Model, ts: Timestep):
         self.model, self.ts = model, ts
         self.rank = mpi_rank()
-        self.ranks = 1
+        self.ranks = world_size()  # the launcher's; checked against LAMMPS' own at start
         self.tracker = Tracker(model)
         self.guard = Guard(model, ts.dt)
         self.terms = ledger_terms(model)
