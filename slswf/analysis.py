@@ -19,7 +19,7 @@ from scipy.spatial import cKDTree
 
 from . import scene as scene_mod
 from .casefolder import atomic_write
-from .core.geometry import Grid, disc_union_area, disc_union_mask, ray_cast  # noqa: F401 (Grid: the type of Case.grid)
+from .core.geometry import DiscStamps, Grid, disc_union_area, disc_union_mask, ray_cast  # noqa: F401 (Grid: the type of Case.grid)
 from .core.scan import BeamPath
 from .effects import LEDGER_TERMS, LOSSES, SIDE_TERMS, SOURCES, enabled, fusion_temperature
 from .model import exposure_grid
@@ -100,6 +100,11 @@ class Case:
         return exposure_grid(self.scene, float(self.radius.min()))
 
     @cached_property
+    def stamps(self) -> DiscStamps:
+        """The discs of the particles at their final positions, for union areas of subsets."""
+        return DiscStamps(self.grid, self.xyz, self.radius)
+
+    @cached_property
     def owner(self) -> np.ndarray:
         return ray_cast(self.grid, self.xyz, self.radius)
 
@@ -130,6 +135,7 @@ class Case:
         path = BeamPath(self.scene.laser)
         by_time = {round(f.time / self.dt): f for f in self.frames}
         t_fused = self.particles["time_fused_s"].to_numpy()
+        frozen = not any(e.moves_atoms for e in self.effects)  # every frame at the final positions
         rows = []
         for _, led in self.ledger.iterrows():
             t = float(led["time_s"])
@@ -137,7 +143,7 @@ class Case:
             bx, by = path.position(t) if self.scene.effects.laser else (math.nan, math.nan)
             if f is not None:
                 melt = f.temperature >= self.ts_sinter
-                area = disc_union_area(self.grid, f.xyz[melt], self.radius[melt])
+                area = self.stamps.area(melt) if frozen else disc_union_area(self.grid, f.xyz[melt], self.radius[melt])
                 n_melt = int(melt.sum())
             else:
                 n_melt, area = -1, math.nan
@@ -162,7 +168,7 @@ class Case:
 
     def _fused_by(self, t_fused: np.ndarray, t: float) -> dict:
         m = t_fused <= t + 1e-12  # NaN (never fused) compares False
-        return {"fused_particles": int(m.sum()), "fused_area_m2": disc_union_area(self.grid, self.xyz[m], self.radius[m])}
+        return {"fused_particles": int(m.sum()), "fused_area_m2": self.stamps.area(m)}
 
     def fused(self) -> dict:
         m = self.fused_mask()

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import signal
+import time
 import traceback
 from contextlib import ExitStack
 from pathlib import Path
@@ -41,10 +42,14 @@ def prepare(scene: Scene, bed: bed_mod.BedData | None = None, progress: bool = F
     check_scene(scene)
     engine_cls = engine_class(engine)
     refuse_unsupported(engine_cls, scene)
+    t0 = time.perf_counter()
     bed = bed or build_bed(scene, progress=progress)
+    t1 = time.perf_counter()
     model = Model(scene, bed, initial_temperature)
     engine_cls.refuse(model)
-    return model, choose(model)
+    ts = choose(model)  # the limits: contacts, conductance calibration, exposure
+    model.timing.update(bed_s=t1 - t0, prepare_s=time.perf_counter() - t1)
+    return model, ts
 
 
 def run(scene: Scene, out: Path, bed: bed_mod.BedData | None = None, progress: bool = False,
@@ -114,7 +119,9 @@ def _run(scene: Scene, out: Path, model: Model, ts: Timestep, eng: Engine, engin
     base = {"engine": engine, "engine_version": eng.version(), "particles": model.bed.n, "timestep_s": ts.dt, "steps": ts.steps}
     with stop_signals() as schedule:
         try:
+            t0 = time.perf_counter()
             info = run_engine(eng, model, ts, out, progress=progress, key=key, resume=resume, schedule=schedule)
+            model.timing["engine_s"] = time.perf_counter() - t0
             if not root:
                 eng.barrier()  # wait while rank 0 analyses
                 summary = {"status": "worker", "rank": info["rank"]}
@@ -145,6 +152,7 @@ def _run(scene: Scene, out: Path, model: Model, ts: Timestep, eng: Engine, engin
 
 
 def summarise(out: Path, info: dict, model: Model, ts: Timestep, engine: str = "lammps") -> dict:
+    t_start = time.perf_counter()
     case = Case(out)
     case.add_effect_columns()
     series = case.timeseries()
@@ -173,9 +181,16 @@ def summarise(out: Path, info: dict, model: Model, ts: Timestep, engine: str = "
                                        "solve for it on this bed")
     for e in model.effects:
         _merge(summary, e.summary(case))
+    t_figures = time.perf_counter()
     summary["figures"] = [str(p.relative_to(out)) for p in case_figures(case, series)]
     if scene.output.vtk:
         summary["vtk"] = [str(p.relative_to(out)) for p in vtk_series.write(case)]
+    t_end = time.perf_counter()
+    # where the time went: bed (poured or read), prepare (model, limits, calibration), engine, analysis
+    # (dump, timeseries, summary), figures (with the movie and the VTK series when asked)
+    summary["timing"] = {"bed_s": model.timing.get("bed_s"), "prepare_s": model.timing.get("prepare_s"),
+                         "engine_s": model.timing.get("engine_s", info["wall_time_s"]),
+                         "analysis_s": t_figures - t_start, "figures_s": t_end - t_figures}
     return summary
 
 

@@ -4,7 +4,7 @@ enabled effects. Pure numpy, shared by the deck writer, the stability module and
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from functools import cached_property
 
 import numpy as np
@@ -39,6 +39,7 @@ class Model:
     bed: BedData
     initial_temperature: np.ndarray | None = None  # per particle (K); default: the bed's preheat
     initial_velocity: np.ndarray | None = None  # (N, 3) m/s; default: at rest (tests of the mechanics)
+    timing: dict = field(default_factory=dict)  # wall seconds of the stages before the run (summary.json timing)
 
     @cached_property
     def t_initial(self) -> np.ndarray:

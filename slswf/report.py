@@ -183,9 +183,13 @@ def draw(case: Case, ts: pd.DataFrame) -> dict:
 
 
 def case_figures(case: Case, ts: pd.DataFrame) -> list[Path]:
+    """The case's figures (none with output.figures = false) and its movie (output.movie)."""
+    o = case.scene.output
+    if not (o.figures or o.movie):
+        return []
     out = case.folder / "figures"
     out.mkdir(exist_ok=True)
-    figs = [save(fig, out / name) for name, fig in draw(case, ts).items()]
+    figs = [save(fig, out / name) for name, fig in draw(case, ts).items()] if o.figures else []
     if case.scene.output.movie:
         figs.append(temperature_movie(case, out / "temperature_field.gif"))
     return [f for f in figs if f is not None]

@@ -64,7 +64,9 @@ class BedBase(_Model):
     radius_min: Annotated[float | None, _si("length"), Field(gt=0)] = None
     radius_max: Annotated[float | None, _si("length"), Field(gt=0)] = None
     radius_sigma: Annotated[float, Field(ge=0, le=2)] = 0.0  # std of ln(r), lognormal only
-    packing: Literal["poured"] = "poured"
+    # poured: a loose lattice falls and settles in LAMMPS (slow: minutes at 1e4 particles);
+    # deposited: dropped and rolled into a packing, then settled in LAMMPS (seconds)
+    packing: Literal["poured", "deposited"] = "poured"
     temperature: Temperature = 446.15
     max_particles: Annotated[int, Field(gt=0)] = 200_000  # guard against a bed that cannot run here
 
@@ -172,6 +174,7 @@ class OutputBase(_Model):
     dumps: bool = True  # LAMMPS dump every output interval (OVITO reads it)
     vtk: bool = False  # the dump frames also as a VTK series, vtk/particles.pvd (ParaView)
     movie: bool = False  # figures/temperature_field.gif: the field from above at every dump frame
+    figures: bool = True  # the case's PNG figures (a sweep draws its own comparison figures either way)
 
     @model_validator(mode="after")
     def _frames_for(self) -> "OutputBase":

@@ -62,3 +62,48 @@ def test_bed_deck_is_separate_and_readable(poured):
     assert "fix             gravity" in deck and "nve/sphere" in deck
     assert "heat" not in deck  # no thermal physics in the pour
     assert (b.folder / "bed.data").read_text().startswith("slswf bed")
+
+
+# --- deposited beds (bed.packing = "deposited") ----------------------------------------------------
+
+def _supports(xyz: np.ndarray, r: np.ndarray, i: int, tol: float) -> int:
+    d = np.linalg.norm(xyz - xyz[i], axis=1) - (r + r[i])
+    return int(np.sum((np.abs(d) <= tol) & (np.arange(len(r)) != i) & (xyz[:, 2] < xyz[i, 2])))
+
+
+@pytest.mark.parametrize("poly", [False, True])
+def test_deposition_touches_without_overlap_and_leaves_every_sphere_held(poly):
+    from slswf.core.deposition import deposit
+
+    rng = np.random.default_rng(7)
+    n, L, W = 300, 0.8e-3, 0.5e-3
+    r = rng.uniform(30e-6, 60e-6, n) if poly else np.full(n, 50e-6)
+    xyz = deposit(r, L, W, rng)
+    i, j = np.triu_indices(n, 1)
+    gap = np.linalg.norm(xyz[i] - xyz[j], axis=1) - r[i] - r[j]
+    assert gap.min() > -1e-9 * r.min()  # touching, never overlapping
+    assert np.all(xyz[:, 0] >= r * (1 - 1e-12)) and np.all(xyz[:, 0] <= L - r * (1 - 1e-12))
+    assert np.all(xyz[:, 1] >= r * (1 - 1e-12)) and np.all(xyz[:, 1] <= W - r * (1 - 1e-12))
+    assert np.all(xyz[:, 2] >= r * (1 - 1e-12))
+    tol = 1e-9 * r.min()
+    on_plate = xyz[:, 2] <= r * (1 + 1e-9)
+    walls = ((np.abs(xyz[:, 0] - r) <= tol) | (np.abs(L - r - xyz[:, 0]) <= tol)).astype(int) + \
+        ((np.abs(xyz[:, 1] - r) <= tol) | (np.abs(W - r - xyz[:, 1]) <= tol)).astype(int)
+    held = [k for k in range(n) if on_plate[k] or _supports(xyz, r, k, tol) + walls[k] >= 2]
+    assert len(held) >= 0.99 * n  # on the plate, or on at least two supports (spheres below, walls)
+
+
+def test_deposited_bed_settles_in_lammps_like_a_poured_one(poured):
+    """Same scene, both packings: statistics within the tolerances the README states."""
+    s, p = poured
+    d = build(make_scene(bed=small_bed_fields(thickness=0.25e-3, packing="deposited"),
+                         laser={"path": [[0.1e-3, 0.3e-3], [0.5e-3, 0.3e-3]]}))
+    assert d.info["settled"] and d.info["packing"] == "deposited" and d.n == p.n
+    sp, sd = p.info["stats"], d.info["stats"]
+    assert abs(sd["packing_fraction"] - sp["packing_fraction"]) < 0.06, (sd, sp)
+    assert abs(sd["mean_coordination"] - sp["mean_coordination"]) < 1.5, (sd, sp)
+    assert 0.5 < sd["mean_overlap_over_radius"] / sp["mean_overlap_over_radius"] < 2.0
+    pairs, delta = d.contacts()
+    assert delta.max() < 0.02 * s.bed.particle_radius
+    assert set(d.info["generation_wall_s"]) == {"placement", "settle", "total"}
+    assert d.info["settle_time_s"] < p.info["settle_time_s"]  # it starts at rest: less to settle

@@ -115,3 +115,34 @@ def test_the_bead_is_judged_on_its_own_track(tmp_path):
     pd.DataFrame({"time_s": [0.0, 1e-3], "stored_J": 0.0}).to_csv(folder / "ledger.csv", index=False)
     f = Case(folder).fused()
     assert f["particles"] == 24 and f["continuous"] is False and f["segments"] == 2
+
+
+def test_summary_says_where_the_time_went(finished):
+    s, out, summary = finished
+    timing = json.loads((out / "summary.json").read_text())["timing"]
+    assert set(timing) == {"bed_s", "prepare_s", "engine_s", "analysis_s", "figures_s"}
+    assert all(isinstance(v, float) and v >= 0 for v in timing.values()), timing
+    assert timing["engine_s"] == pytest.approx(summary["wall_time_s"], rel=0.5)  # the same run, timed around it
+    assert timing["figures_s"] > 0  # figures are drawn by default
+
+
+def test_figures_can_be_left_out(tmp_path):
+    s = make_scene(bed={"length": 1.0e-3, "width": 0.6e-3, "thickness": 0.2e-3},
+                   laser={"path": [[0.8e-3, 0.3e-3], [0.2e-3, 0.3e-3]], "radius": 100e-6}, numerics={"cooldown": 1e-3},
+                   output={"figures": False})
+    summary = case.run(s, tmp_path / "c")
+    assert summary["status"] == "ok" and summary["figures"] == [] and not (tmp_path / "c" / "figures").exists()
+    assert (tmp_path / "c" / "timeseries.csv").is_file()
+
+
+def test_disc_stamps_give_the_union_area_of_any_subset():
+    from slswf.core.geometry import DiscStamps, Grid, disc_union_area
+
+    rng = np.random.default_rng(3)
+    grid = Grid(h=5e-6, nx=200, ny=120)
+    xyz = np.column_stack([rng.uniform(0, 1e-3, 300), rng.uniform(0, 0.6e-3, 300), rng.uniform(0, 2e-4, 300)])
+    r = rng.uniform(20e-6, 60e-6, 300)
+    stamps = DiscStamps(grid, xyz, r)
+    for frac in (0.0, 0.1, 0.5, 1.0):
+        chosen = rng.random(300) < frac
+        assert stamps.area(chosen) == disc_union_area(grid, xyz[chosen], r[chosen])

@@ -113,6 +113,24 @@ def disc_union_area(grid: Grid, xyz: np.ndarray, r: np.ndarray) -> float:
     return float(mask.sum()) * grid.h**2
 
 
+class DiscStamps:
+    """The pixels of every particle's disc, found once: the union area of any subset of the
+    particles is then one pass over their pixels (for many subsets of one frozen bed: the melt
+    pool and the fused region at every output)."""
+
+    def __init__(self, grid: Grid, xyz: np.ndarray, r: np.ndarray):
+        self.grid, self.n = grid, len(r)
+        parts = [(pi, ix * grid.ny + iy) for pi, ix, iy, _ in _stamp(grid, xyz, r)] if len(r) else []
+        self.particle = np.concatenate([p for p, _ in parts]) if parts else np.zeros(0, np.int64)
+        self.pixel = np.concatenate([f for _, f in parts]) if parts else np.zeros(0, np.int64)
+
+    def area(self, chosen: np.ndarray) -> float:
+        """Area of the union of the discs of the particles where `chosen` (bool, by particle) is set."""
+        mask = np.zeros(self.grid.nx * self.grid.ny, dtype=bool)
+        mask[self.pixel[chosen[self.particle]]] = True
+        return float(mask.sum()) * self.grid.h**2
+
+
 def disc_union_mask(grid: Grid, xyz: np.ndarray, r: np.ndarray) -> np.ndarray:
     mask = np.zeros(grid.nx * grid.ny, dtype=bool)
     if len(r):

@@ -1,18 +1,23 @@
-"""The LAMMPS pour that makes a bed (deck lammps_inputs/bed.lmp): particles start on a loose
-jittered lattice, fall under gravity onto the build plate inside four side walls, and settle with
+"""The LAMMPS pour that makes a bed (deck lammps_inputs/bed.lmp). `bed.packing = "poured"`:
+particles start on a loose jittered lattice, fall under gravity onto the build plate inside four side walls, and settle with
 damped Hooke contacts (seed paper eq. 2-3, 8) until every particle is slower than 0.1 % of
-sqrt(g r). The stiffness is numerical: static overlaps ~0.2 % of r at the bottom of the bed."""
+sqrt(g r). `"deposited"`: particles are first dropped and rolled one by one into a stable
+random packing (slswf/core/deposition.py), and the same LAMMPS contacts settle it under gravity
+until at rest, from a few contact times on. The stiffness is numerical: static overlaps ~0.2 % of
+r at the bottom of the bed."""
 from __future__ import annotations
 
 import math
 import os
 import shutil
+import time
 from pathlib import Path
 
 import numpy as np
 
 from ... import bed as bed_mod
 from ...core.constants import GRAVITY
+from ...core.deposition import deposit
 from ...core.progress import bar as progress_bar
 from ...core.text import fmt, template
 from ...scene import Scene
@@ -83,19 +88,29 @@ def pour_deck(scene: Scene, pour: dict[str, float]) -> str:
 
 def pour(scene: Scene, work: Path, progress: bool) -> dict:
     """Pour the scene's bed in `work` (bed.data, in.bed.lammps, log.bed.lammps); returns its info."""
+    t_start = time.perf_counter()
     rng = np.random.default_rng(scene.seed)
     radii = bed_mod.sample_radii(scene, rng)
-    xyz0, height = initial_positions(scene, radii, rng)
+    params = pour_parameters(scene, radii)
+    if scene.bed.packing == "deposited":
+        # dropped and rolled into place (slswf/core/deposition.py): LAMMPS only settles a packing
+        # already dense and at rest, over a few contact times instead of the fall of a loose lattice
+        xyz0 = deposit(radii, scene.bed.length, scene.bed.width, rng)
+        height = float((xyz0[:, 2] + radii).max() + 4 * radii.max())
+        chunk = max(1, int(round(5 * params["contact_time"] / params["timestep"])))
+        t_min = 10 * params["contact_time"]
+    else:
+        xyz0, height = initial_positions(scene, radii, rng)
+        chunk = max(1, int(round(2e-3 / params["timestep"])))
+        t_min = 2 * math.sqrt(2 * height / GRAVITY)  # nothing can be at rest before the top layer lands
+    t_placed = time.perf_counter()
     box = (scene.bed.length, scene.bed.width, height)
     bed_mod.write_data(work / "init.data", xyz0, radii, scene.material.density, box)
-    params = pour_parameters(scene, radii)
     deck = pour_deck(scene, params)
     (work / "in.bed.lammps").write_text(deck)
     g_r = math.sqrt(GRAVITY * float(radii.min()))
     v_rest = 1e-3 * g_r  # at rest: every particle slower than 0.1 % of sqrt(g r)
-    chunk = max(1, int(round(2e-3 / params["timestep"])))
-    t_fall = math.sqrt(2 * height / GRAVITY)  # nothing can be at rest before the top layer lands
-    t_max, t = 0.5 + 4 * t_fall, 0.0
+    t_max, t = 0.5 + 2 * t_min, 0.0
     settled = False
     with working_directory(work):
         lmp = new_lammps(log="log.bed.lammps")
@@ -113,7 +128,7 @@ def pour(scene: Scene, work: Path, progress: bool) -> dict:
                     print(t, vmax, float(np.percentile(speed, 99)), float(np.sqrt((speed**2).mean())))
                 bar.update(chunk * params["timestep"])
                 bar.set_postfix(vmax=f"{vmax:.2e} m/s")
-                if t > 2 * t_fall and vmax < v_rest:
+                if t > t_min and vmax < v_rest:
                     settled = True
                     break
             bar.close()
@@ -129,4 +144,6 @@ def pour(scene: Scene, work: Path, progress: bool) -> dict:
         raise RuntimeError(f"bed pour lost atoms: {len(radii) - n_now}")
     bed_mod.write_data(work / "bed.data", xyz, radius, scene.material.density,
                        bed_mod.data_box(scene.bed.length, scene.bed.width, xyz, radius))
-    return {"pour": params, "settled": settled, "settle_time_s": t, "v_rest_m_s": v_rest}
+    t_end = time.perf_counter()
+    return {"pour": params, "settled": settled, "settle_time_s": t, "v_rest_m_s": v_rest, "packing": scene.bed.packing,
+            "generation_wall_s": {"placement": t_placed - t_start, "settle": t_end - t_placed, "total": t_end - t_start}}

@@ -1,0 +1,47 @@
+"""Bed generation against bed size: the LAMMPS pour of a loose lattice (`bed.packing = "poured"`)
+and the geometric deposition settled in LAMMPS (`"deposited"`), each from an empty cache: wall
+time (placement and settle), simulated settle time, and the packing statistics (solid fraction,
+mean coordination, mean overlap / r). The beds are the Table 1 bed (3 x 1 x 0.5 mm, r = 50 um)
+scaled in length and width.
+
+    python benchmarks/bed_generation.py [--scales 1,2,4,8] [--poured-scales 1] [--set key.path=value ...]"""
+from __future__ import annotations
+
+import argparse
+import tempfile
+from pathlib import Path
+
+import pandas as pd
+
+from _common import OUT, echo, table
+from slswf import scene
+from slswf.engines.lammps.pour import build
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--scales", default="1,2,4,8", help="length and width factors for the deposited beds")
+    ap.add_argument("--poured-scales", default="1", help="the same for poured beds (slow: 29 s at 1, 89 s at 2)")
+    ap.add_argument("--set", dest="overrides", action="append", default=[])
+    a = ap.parse_args(argv)
+    OUT.mkdir(exist_ok=True)
+    rows = []
+    for packing, scales in (("poured", a.poured_scales), ("deposited", a.scales)):
+        for k in [float(x) for x in scales.split(",") if x]:
+            s = scene.load(None, a.overrides + [f'bed.packing="{packing}"', f"bed.length={3e-3 * k}", f"bed.width={1e-3 * k}",
+                                                 "bed.max_particles=2000000"])
+            with tempfile.TemporaryDirectory() as cache:
+                b = build(s, cache=Path(cache))
+            st, g = b.info["stats"], b.info.get("generation_wall_s", {})
+            rows.append({"packing": packing, "scale": k, "particles": b.n, "wall_s": g.get("total"), "placement_s": g.get("placement"),
+                         "settle_s": g.get("settle"), "settled_at_s": b.info["settle_time_s"], "settled": b.info["settled"],
+                         "packing_fraction": st["packing_fraction"], "coordination": st["mean_coordination"],
+                         "overlap_over_r": st["mean_overlap_over_radius"]})
+            echo(table(rows[-1:], list(rows[-1])))
+    echo("bed generation against size")
+    echo(table(rows, list(rows[0])))
+    pd.DataFrame(rows).to_csv(OUT / "bed_generation.csv", index=False)
+
+
+if __name__ == "__main__":
+    main()

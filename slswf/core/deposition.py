@@ -1,0 +1,255 @@
+"""A fast geometric deposition: spheres dropped one by one at random points over the bed, each
+falling and rolling (without friction, quasi-statically) over the spheres already there until it
+rests on the plate, on three supports that hold it (gravity inside the cone of their contact
+normals), or on two at the bottom of the groove between them (Visscher and Bolsterli, Nature
+239 (1972) 504, "Random packing of equal and unequal spheres in two and three dimensions"; a
+random packing). The side walls
+x = 0, length and y = 0, width are planes the spheres roll along. The spheres touch but do not
+overlap: LAMMPS then settles the packing under gravity with its contact law (slswf/engines/
+lammps/pour.py), so contacts, overlaps and rest come from DEM, from a start that is already dense
+and nearly at rest."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+EPS = 1e-12  # of the angle along a path: an event must lie beyond the start
+MAX_MOVES = 200  # falls and rolls of one sphere before it is left where it is (never reached in the tests)
+
+
+class _Columns:
+    """Spheres by vertical column of a square grid in x, y (cell side >= the largest diameter)."""
+
+    def __init__(self, length: float, width: float, cell: float, n: int):
+        self.cell = cell
+        self.nx, self.ny = max(1, int(length // cell)), max(1, int(width // cell))
+        self.members: list[list[int]] = [[] for _ in range(self.nx * self.ny)]
+        self.xyz = np.zeros((n, 3))
+        self.r = np.zeros(n)
+
+    def _cell(self, x: float, y: float) -> tuple[int, int]:
+        return min(self.nx - 1, max(0, int(x / self.cell))), min(self.ny - 1, max(0, int(y / self.cell)))
+
+    def add(self, i: int, p: np.ndarray, r: float) -> None:
+        self.xyz[i], self.r[i] = p, r
+        cx, cy = self._cell(p[0], p[1])
+        self.members[cx * self.ny + cy].append(i)
+
+    def near(self, x: float, y: float, reach: int = 1) -> np.ndarray:
+        """Spheres in the columns within `reach` cells of (x, y)'s: 1 for a point (anything it can
+        touch is within a diameter), 2 for a path around a support (a diameter from it, plus one)."""
+        cx, cy = self._cell(x, y)
+        out: list[int] = []
+        for ix in range(max(0, cx - reach), min(self.nx, cx + reach + 1)):
+            for iy in range(max(0, cy - reach), min(self.ny, cy + reach + 1)):
+                out.extend(self.members[ix * self.ny + iy])
+        return np.asarray(out, dtype=np.int64)
+
+
+def _first_root(a: np.ndarray, b: np.ndarray, c: np.ndarray, phi0: float, phi1: float) -> tuple[float, int]:
+    """First phi after phi0 towards phi1 with a cos(phi) + b sin(phi) = c, over the rows; (phi, row)
+    or (phi1, -1) when no row has one in between."""
+    rho = np.hypot(a, b)
+    ok = (rho > 0) & (np.abs(c) <= rho)
+    best, which = phi1, -1
+    if not ok.any():
+        return best, which
+    base = np.arctan2(b[ok], a[ok])
+    half = np.arccos(np.clip(c[ok] / rho[ok], -1.0, 1.0))
+    rows = np.flatnonzero(ok)
+    sign = 1.0 if phi1 >= phi0 else -1.0
+    span = abs(phi1 - phi0)
+    for root in (base + half, base - half):
+        d = np.mod(sign * (root - phi0), 2 * math.pi)  # travel from phi0 to the root along the path
+        hit = (d > EPS) & (d <= span)
+        if hit.any():
+            k = int(np.argmin(np.where(hit, d, np.inf)))
+            phi = phi0 + sign * d[k]
+            if sign * (phi - best) < 0:
+                best, which = phi, int(rows[k])
+    return best, which
+
+
+class _Deposit:
+    def __init__(self, length: float, width: float, radii: np.ndarray):
+        self.L, self.W = length, width
+        self.cols = _Columns(length, width, 2.0 * float(radii.max()) * 1.0001, len(radii))
+        self.placed = 0
+        self.top = 0.0
+
+    # constraints: ("s", j) a sphere already placed, ("x0"/"x1"/"y0"/"y1") a side wall
+    def _walls(self, r: float) -> list[tuple[str, np.ndarray, float]]:
+        """(name, inward normal m, offset q): the centre must keep m . p >= q."""
+        ex, ey = np.array([1.0, 0, 0]), np.array([0, 1.0, 0])
+        return [("x0", ex, r), ("x1", -ex, r - self.L), ("y0", ey, r), ("y1", -ey, r - self.W)]
+
+    def drop(self, i: int, r: float, x: float, y: float) -> None:
+        p = np.array([x, y, self.top + 2.0 * r])
+        contacts: list = []
+        left = -1  # the sphere it just rolled off (at its equator): not met again by the fall
+        for _ in range(MAX_MOVES):
+            if not contacts:
+                p, contacts, done = self._fall(p, r, left)
+            else:
+                p, contacts, done, left = self._roll(p, r, contacts)
+            if done:
+                break
+        # round-off of the last move must not leave a centre outside the walls
+        p[0], p[1], p[2] = min(max(p[0], r), self.L - r), min(max(p[1], r), self.W - r), max(p[2], r)
+        self.cols.add(i, p, r)
+        self.placed += 1
+        self.top = max(self.top, p[2] + r)
+
+    def _neighbours(self, p: np.ndarray, reach: int = 1) -> np.ndarray:
+        return self.cols.near(p[0], p[1], reach)
+
+    def _fall(self, p: np.ndarray, r: float, left: int):
+        """Straight down to the first sphere below or the plate."""
+        nb = self._neighbours(p)
+        nb = nb[nb != left]
+        if len(nb):
+            c, R = self.cols.xyz[nb], self.cols.r[nb] + r
+            d2 = (c[:, 0] - p[0]) ** 2 + (c[:, 1] - p[1]) ** 2
+            inside = d2 < R * R
+            zc = np.where(inside, c[:, 2] + np.sqrt(np.maximum(R * R - d2, 0.0)), -np.inf)
+            zc[zc > p[2] + 1e-9 * r] = -np.inf  # above it: not in its way down
+            k = int(np.argmax(zc))
+            if zc[k] > r:
+                return np.array([p[0], p[1], float(zc[k])]), [("s", int(nb[k]))], False
+        return np.array([p[0], p[1], r]), [], True  # on the plate
+
+    def _surface(self, con, r: float):
+        """A constraint as (kind, centre or normal, radius or offset)."""
+        if con[0] == "s":
+            j = con[1]
+            return "s", self.cols.xyz[j], self.cols.r[j] + r
+        name, m, q = next(w for w in self._walls(r) if w[0] == con[0])
+        return "p", m, q
+
+    def _circle(self, p: np.ndarray, r: float, contacts: list):
+        """The path of a sphere held by its contacts: a circle (centre, radius, e1 towards its lowest
+        point, e2) and the angles of the start and of the end (one sphere: its equator, where the
+        rolling sphere leaves it; two constraints: the lowest point)."""
+        if len(contacts) == 1:
+            _, c, R = self._surface(contacts[0], r)
+            u = p - c
+            u[2] = 0.0
+            nu = np.linalg.norm(u)
+            u = u / nu if nu > 1e-15 * R else np.array([1.0, 0.0, 0.0])
+            e1, e2 = np.array([0.0, 0.0, -1.0]), u
+            phi0 = math.atan2(float((p - c) @ e2), float((p - c) @ e1))
+            return c, R, e1, e2, phi0, math.pi / 2
+        (k1, a1, b1), (k2, a2, b2) = (self._surface(cn, r) for cn in contacts)
+        if k1 == "p" and k2 == "p":
+            return None
+        if k1 == "p":
+            (k1, a1, b1), (k2, a2, b2) = (k2, a2, b2), (k1, a1, b1)
+        if k2 == "s":  # two spheres
+            d = a2 - a1
+            dist = float(np.linalg.norm(d))
+            n = d / dist
+            a = (dist * dist + b1 * b1 - b2 * b2) / (2 * dist)
+            c0, rho2 = a1 + a * n, b1 * b1 - a * a
+        else:  # a sphere and a wall: the centre plane m . p = q
+            n = a2
+            s = float(a1 @ n) - b2
+            c0, rho2 = a1 - s * n, b1 * b1 - s * s
+        if rho2 <= 0:
+            return None
+        down = np.array([0.0, 0.0, -1.0])
+        e1 = down - (down @ n) * n
+        ne = np.linalg.norm(e1)
+        if ne < 1e-12:  # a horizontal circle: no way down
+            return None
+        e1 /= ne
+        e2 = np.cross(n, e1)
+        rho = math.sqrt(rho2)
+        phi0 = math.atan2(float((p - c0) @ e2), float((p - c0) @ e1))
+        return c0, rho, e1, e2, phi0, 0.0
+
+    def _holds(self, p: np.ndarray, r: float, contacts: list) -> np.ndarray:
+        """Contact forces (up to a factor) that hold the sphere against gravity on its contacts,
+        least squares; a negative one pulls, i.e. that contact lets go."""
+        normals = []
+        for cn in contacts:
+            kind, a, b = self._surface(cn, r)
+            nvec = (p - a) / np.linalg.norm(p - a) if kind == "s" else a
+            normals.append(nvec)
+        N = np.array(normals).T
+        lam, *_ = np.linalg.lstsq(N, np.array([0.0, 0.0, 1.0]), rcond=None)
+        return lam
+
+    def _roll(self, p: np.ndarray, r: float, contacts: list):
+        """One move along the contacts; returns (p, contacts, at rest, sphere left at its equator)."""
+        if len(contacts) >= 3:
+            lam = self._holds(p, r, contacts)
+            if np.all(lam >= -1e-12):
+                return p, contacts, True, -1  # held: at rest
+            contacts = [c for k, c in enumerate(contacts) if k != int(np.argmin(lam))]
+        if len(contacts) == 2:
+            lam = self._holds(p, r, contacts)
+            if np.any(lam < -1e-12):  # rolls on one of them only
+                contacts = [contacts[int(np.argmax(lam))]]
+        spheres = [cn for cn in contacts if cn[0] == "s"]
+        if not spheres:
+            return p, [], False, -1  # along a wall (or into a corner) it falls
+        if len(contacts) == 1:
+            j = contacts[0][1]
+            if p[2] <= self.cols.xyz[j, 2] + 1e-12 * r:
+                return p, [], False, j  # at or below the equator of its support: it leaves it
+        path = self._circle(p, r, contacts)
+        if path is None:
+            return p, contacts, True, -1  # no way down along the contacts: left where it is
+        c0, rho, e1, e2, phi0, phi_end = path
+        # obstacles: the other spheres near the path, the side walls, the plate
+        held = {cn[1] for cn in spheres}
+        nb = np.array([j for j in self._neighbours(c0, reach=2) if j not in held], dtype=np.int64)
+        best, event = phi_end, None
+        if len(nb):
+            cm, Rm = self.cols.xyz[nb], self.cols.r[nb] + r
+            w = c0 - cm
+            a = 2 * rho * (w @ e1)
+            b = 2 * rho * (w @ e2)
+            cc = Rm * Rm - rho * rho - np.einsum("ij,ij->i", w, w)
+            phi, k = _first_root(a, b, cc, phi0, best)
+            if k >= 0:
+                best, event = phi, ("s", int(nb[k]))
+        names = {cn[0] for cn in contacts}
+        planes = [w for w in self._walls(r) if w[0] not in names] + [("plate", np.array([0.0, 0.0, 1.0]), r)]
+        direction = 1.0 if phi_end >= phi0 else -1.0
+        tangent = direction * (-math.sin(phi0) * e1 + math.cos(phi0) * e2)
+        for name, m, q in planes:  # m . (c0 + rho (cos e1 + sin e2)) = q
+            if float(m @ p) - q <= 1e-12 * r and float(m @ tangent) < 0:
+                best, event = phi0, (name,)  # on that plane already and heading through it
+                break
+            phi, k = _first_root(np.array([rho * (m @ e1)]), np.array([rho * (m @ e2)]), np.array([q - m @ c0]), phi0, best)
+            if k >= 0:
+                best, event = phi, (name,)
+        p = c0 + rho * (math.cos(best) * e1 + math.sin(best) * e2)
+        if event is None:
+            if len(contacts) == 1:
+                return p, [], False, contacts[0][1]  # over the equator: it falls again
+            lam = self._holds(p, r, contacts)
+            if np.all(lam >= -1e-12):
+                return p, contacts, True, -1  # the bottom of the groove between two supports
+            return p, [contacts[int(np.argmax(lam))]], False, -1
+        if event[0] == "plate":
+            p[2] = r
+            return p, contacts, True, -1
+        return p, contacts + [event], False, -1
+
+
+def deposit(radii: np.ndarray, length: float, width: float, rng: np.random.Generator) -> np.ndarray:
+    """Centres of the spheres `radii`, dropped in this order at random points of the bed.
+
+    Frictionless rolling makes a denser packing than the frictional LAMMPS pour (measured on the
+    Table 1 bed after the settle: solid fraction 0.534 against 0.498, mean coordination 4.7
+    against 3.7); stopping rolls at a friction angle came closer (0.493) but left packings that
+    LAMMPS took as long to settle as a pour."""
+    dep = _Deposit(length, width, np.asarray(radii, float))
+    for i, r in enumerate(np.asarray(radii, float)):
+        x = rng.uniform(r, length - r)
+        y = rng.uniform(r, width - r)
+        dep.drop(i, float(r), x, y)
+    return dep.cols.xyz.copy()
