@@ -107,3 +107,10 @@ def test_deposited_bed_settles_in_lammps_like_a_poured_one(poured):
     assert delta.max() < 0.02 * s.bed.particle_radius
     assert set(d.info["generation_wall_s"]) == {"placement", "settle", "total"}
     assert d.info["settle_time_s"] < p.info["settle_time_s"]  # it starts at rest: less to settle
+
+
+def test_an_overlap_left_by_the_deposition_is_found():
+    from slswf.core.deposition import overlapping
+
+    xyz = np.array([[0.0, 0.0, 1.0], [1.9, 0.0, 1.0], [4.0, 0.0, 1.0], [6.0, 0.0, 1.0]])
+    assert list(overlapping(xyz, np.ones(4))) == [1]  # 0 and 1 overlap by 0.1; 2 and 3 only touch

@@ -13,6 +13,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 EPS = 1e-12  # of the angle along a path: an event must lie beyond the start
 MAX_MOVES = 200  # falls and rolls of one sphere before it is left where it is (never reached in the tests)
@@ -35,6 +36,10 @@ class _Columns:
         self.xyz[i], self.r[i] = p, r
         cx, cy = self._cell(p[0], p[1])
         self.members[cx * self.ny + cy].append(i)
+
+    def remove(self, i: int) -> None:
+        cx, cy = self._cell(self.xyz[i, 0], self.xyz[i, 1])
+        self.members[cx * self.ny + cy].remove(i)
 
     def near(self, x: float, y: float, reach: int = 1) -> np.ndarray:
         """Spheres in the columns within `reach` cells of (x, y)'s: 1 for a point (anything it can
@@ -87,7 +92,7 @@ class _Deposit:
     def drop(self, i: int, r: float, x: float, y: float) -> None:
         p = np.array([x, y, self.top + 2.0 * r])
         contacts: list = []
-        left = -1  # the sphere it just rolled off (at its equator): not met again by the fall
+        left: tuple = ()  # spheres it just left: moving down away from them, it cannot meet them again
         for _ in range(MAX_MOVES):
             if not contacts:
                 p, contacts, done = self._fall(p, r, left)
@@ -104,10 +109,11 @@ class _Deposit:
     def _neighbours(self, p: np.ndarray, reach: int = 1) -> np.ndarray:
         return self.cols.near(p[0], p[1], reach)
 
-    def _fall(self, p: np.ndarray, r: float, left: int):
+    def _fall(self, p: np.ndarray, r: float, left: tuple):
         """Straight down to the first sphere below or the plate."""
         nb = self._neighbours(p)
-        nb = nb[nb != left]
+        if left:
+            nb = nb[~np.isin(nb, left)]
         if len(nb):
             c, R = self.cols.xyz[nb], self.cols.r[nb] + r
             d2 = (c[:, 0] - p[0]) ** 2 + (c[:, 1] - p[1]) ** 2
@@ -168,46 +174,81 @@ class _Deposit:
         phi0 = math.atan2(float((p - c0) @ e2), float((p - c0) @ e1))
         return c0, rho, e1, e2, phi0, 0.0
 
-    def _holds(self, p: np.ndarray, r: float, contacts: list) -> np.ndarray:
-        """Contact forces (up to a factor) that hold the sphere against gravity on its contacts,
-        least squares; a negative one pulls, i.e. that contact lets go."""
-        normals = []
-        for cn in contacts:
-            kind, a, b = self._surface(cn, r)
-            nvec = (p - a) / np.linalg.norm(p - a) if kind == "s" else a
-            normals.append(nvec)
-        N = np.array(normals).T
-        lam, *_ = np.linalg.lstsq(N, np.array([0.0, 0.0, 1.0]), rcond=None)
-        return lam
+    def _normal(self, con, p: np.ndarray, r: float) -> np.ndarray:
+        """Unit normal of a contact, pointing into the moving sphere."""
+        kind, a, _ = self._surface(con, r)
+        if kind == "p":
+            return a
+        v = p - a
+        return v / np.linalg.norm(v)
+
+    def _choose(self, p: np.ndarray, r: float, contacts: list) -> list | None:
+        """Which contacts the sphere moves on next, or None if it is held. The options are a free
+        fall, a roll on one contact, or a roll along the circle of two; an option counts when it
+        goes down and moves into no other contact (gravity outside the cone of the contact normals
+        leaves such a direction: Farkas); the steepest is taken."""
+        g = np.array([0.0, 0.0, -1.0])
+        normals = [self._normal(cn, p, r) for cn in contacts]
+        tol = 1e-9
+
+        def feasible(d: np.ndarray, skip: tuple[int, ...]) -> bool:
+            return all(normals[k] @ d >= -tol for k in range(len(contacts)) if k not in skip)
+
+        options: list[tuple[float, list]] = []
+        if feasible(g, ()):
+            options.append((-1.0, []))
+        for i, cn in enumerate(contacts):
+            if normals[i] @ g >= -tol:
+                continue  # gravity pulls it off this contact: no roll on it
+            d = g - (g @ normals[i]) * normals[i]
+            nd = float(np.linalg.norm(d))
+            if nd > 1e-12 and feasible(d / nd, (i,)):
+                options.append((float(d[2] / nd), [cn]))
+        for i in range(len(contacts)):
+            for j in range(i + 1, len(contacts)):
+                pair = [contacts[i], contacts[j]]
+                path = self._circle(p, r, pair)
+                if path is None:
+                    continue
+                _, _, e1, e2, phi0, phi_end = path
+                direction = 1.0 if phi_end >= phi0 else -1.0
+                t = direction * (-math.sin(phi0) * e1 + math.cos(phi0) * e2)
+                # both contacts must push: what gravity puts across the path, they carry
+                across = g - (g @ t) * t
+                lam, *_ = np.linalg.lstsq(np.column_stack([normals[i], normals[j]]), -across, rcond=None)
+                if np.all(lam >= -tol) and feasible(t, (i, j)):
+                    options.append((float(t[2]), pair))
+        down = [o for o in options if o[0] < -tol]
+        if not down:
+            return None
+        return min(down, key=lambda o: o[0])[1]
 
     def _roll(self, p: np.ndarray, r: float, contacts: list):
-        """One move along the contacts; returns (p, contacts, at rest, sphere left at its equator)."""
-        if len(contacts) >= 3:
-            lam = self._holds(p, r, contacts)
-            if np.all(lam >= -1e-12):
-                return p, contacts, True, -1  # held: at rest
-            contacts = [c for k, c in enumerate(contacts) if k != int(np.argmin(lam))]
-        if len(contacts) == 2:
-            lam = self._holds(p, r, contacts)
-            if np.any(lam < -1e-12):  # rolls on one of them only
-                contacts = [contacts[int(np.argmax(lam))]]
+        """One move along the contacts; returns (p, contacts, at rest, spheres it left)."""
+        chosen = self._choose(p, r, contacts)
+        if chosen is None:
+            return p, contacts, True, ()  # held: at rest
+        left = tuple(cn[1] for cn in contacts if cn[0] == "s" and cn not in chosen)
+        contacts = chosen
         spheres = [cn for cn in contacts if cn[0] == "s"]
         if not spheres:
-            return p, [], False, -1  # along a wall (or into a corner) it falls
-        if len(contacts) == 1:
-            j = contacts[0][1]
-            if p[2] <= self.cols.xyz[j, 2] + 1e-12 * r:
-                return p, [], False, j  # at or below the equator of its support: it leaves it
+            return p, [], False, left  # a free fall (or along a wall)
         path = self._circle(p, r, contacts)
         if path is None:
-            return p, contacts, True, -1  # no way down along the contacts: left where it is
+            return p, contacts, True, ()  # no way down along the contacts: left where it is
         c0, rho, e1, e2, phi0, phi_end = path
         # obstacles: the other spheres near the path, the side walls, the plate
         held = {cn[1] for cn in spheres}
         nb = np.array([j for j in self._neighbours(c0, reach=2) if j not in held], dtype=np.int64)
         best, event = phi_end, None
+        direction = 1.0 if phi_end >= phi0 else -1.0
+        tangent = direction * (-math.sin(phi0) * e1 + math.cos(phi0) * e2)
         if len(nb):
             cm, Rm = self.cols.xyz[nb], self.cols.r[nb] + r
+            rel = p - cm
+            into = (np.linalg.norm(rel, axis=1) - Rm <= 1e-9 * r) & (rel @ tangent < 0)
+            if into.any():  # touching one already and heading into it: it is a contact now
+                return p, contacts + [("s", int(nb[np.flatnonzero(into)[0]]))], False, ()
             w = c0 - cm
             a = 2 * rho * (w @ e1)
             b = 2 * rho * (w @ e2)
@@ -217,8 +258,6 @@ class _Deposit:
                 best, event = phi, ("s", int(nb[k]))
         names = {cn[0] for cn in contacts}
         planes = [w for w in self._walls(r) if w[0] not in names] + [("plate", np.array([0.0, 0.0, 1.0]), r)]
-        direction = 1.0 if phi_end >= phi0 else -1.0
-        tangent = direction * (-math.sin(phi0) * e1 + math.cos(phi0) * e2)
         for name, m, q in planes:  # m . (c0 + rho (cos e1 + sin e2)) = q
             if float(m @ p) - q <= 1e-12 * r and float(m @ tangent) < 0:
                 best, event = phi0, (name,)  # on that plane already and heading through it
@@ -229,15 +268,21 @@ class _Deposit:
         p = c0 + rho * (math.cos(best) * e1 + math.sin(best) * e2)
         if event is None:
             if len(contacts) == 1:
-                return p, [], False, contacts[0][1]  # over the equator: it falls again
-            lam = self._holds(p, r, contacts)
-            if np.all(lam >= -1e-12):
-                return p, contacts, True, -1  # the bottom of the groove between two supports
-            return p, [contacts[int(np.argmax(lam))]], False, -1
+                return p, [], False, (contacts[0][1],)  # over the equator: it falls again
+            return p, contacts, False, ()  # the bottom of the groove: held, or rolls on one (next move)
         if event[0] == "plate":
             p[2] = r
-            return p, contacts, True, -1
-        return p, contacts + [event], False, -1
+            return p, contacts, True, ()
+        return p, contacts + [event], False, ()
+
+
+def overlapping(xyz: np.ndarray, radii: np.ndarray, tol: float = 1e-6) -> np.ndarray:
+    """Spheres that overlap another by more than `tol` x the smallest radius (the later of each pair)."""
+    pairs = cKDTree(xyz).query_pairs(2.0 * float(radii.max()), output_type="ndarray")
+    if not len(pairs):
+        return np.zeros(0, dtype=np.int64)
+    gap = np.linalg.norm(xyz[pairs[:, 0]] - xyz[pairs[:, 1]], axis=1) - radii[pairs[:, 0]] - radii[pairs[:, 1]]
+    return np.unique(pairs[gap < -tol * float(radii.min())].max(axis=1))
 
 
 def deposit(radii: np.ndarray, length: float, width: float, rng: np.random.Generator) -> np.ndarray:
@@ -246,10 +291,19 @@ def deposit(radii: np.ndarray, length: float, width: float, rng: np.random.Gener
     Frictionless rolling makes a denser packing than the frictional LAMMPS pour (measured on the
     Table 1 bed after the settle: solid fraction 0.534 against 0.498, mean coordination 4.7
     against 3.7); stopping rolls at a friction angle came closer (0.493) but left packings that
-    LAMMPS took as long to settle as a pour."""
-    dep = _Deposit(length, width, np.asarray(radii, float))
-    for i, r in enumerate(np.asarray(radii, float)):
-        x = rng.uniform(r, length - r)
-        y = rng.uniform(r, width - r)
-        dep.drop(i, float(r), x, y)
-    return dep.cols.xyz.copy()
+    LAMMPS took as long to settle as a pour. A sphere whose moves went wrong in round-off and
+    left it overlapping another is dropped again on top (checked; an overlap would explode in
+    the settle)."""
+    radii = np.asarray(radii, float)
+    dep = _Deposit(length, width, radii)
+    for i, r in enumerate(radii):
+        dep.drop(i, float(r), rng.uniform(r, length - r), rng.uniform(r, width - r))
+    for _ in range(5):
+        bad = overlapping(dep.cols.xyz, radii)
+        if not len(bad):
+            return dep.cols.xyz.copy()
+        for i in bad:
+            dep.cols.remove(int(i))
+            r = float(radii[i])
+            dep.drop(int(i), r, rng.uniform(r, length - r), rng.uniform(r, width - r))
+    raise RuntimeError(f"the deposition left {len(bad)} overlapping spheres after 5 tries: use bed.packing = \"poured\"")
