@@ -227,17 +227,19 @@ class Case:
 
     def energy(self) -> dict:
         """Cumulative energies at the end (J; losses positive) and how well the ledger closes:
-        balance_error = |stored - (sources - losses)| / sources."""
+        balance_error = |stored - (sources - losses)| / sources, or over the round-off of the
+        particles' heat content (1e-9 of it, as the energy check takes it) where that is larger:
+        a source of 1e-19 J must not read as a ledger 100 % open."""
         last = self.ledger.iloc[-1]
         value = {t: float(last[t]) if t in last else 0.0 for t in (*LEDGER_TERMS, *SIDE_TERMS)}
         sources = sum(value[t] for t in SOURCES)
         losses = sum(value[t] for t in LOSSES)
         stored = float(last["stored_J"])
-        # without a source, relative to what moved, but not below the round-off of the particles'
-        # temperatures (1e-12 of their heat content): a closed ledger reads 0, not 1
+        # without a source, relative to what moved; never below the round-off of the particles'
+        # temperatures (1e-9 of their heat content): a closed ledger reads 0, not 1
         m = self.scene.material
         content = float(np.sum(m.density * 4.0 / 3.0 * np.pi * self.radius**3 * m.specific_heat) * self.scene.bed.temperature)
-        scale = sources if sources > 0 else max(abs(stored), abs(losses), 1e-12 * content, 1e-300)
+        scale = max(sources if sources > 0 else max(abs(stored), abs(losses)), 1e-9 * content, 1e-300)
         return {**{t: value[t] for t in LEDGER_TERMS}, "stored_J": stored,
                 "balance_error": abs(stored - (sources - losses)) / scale, **{t: value[t] for t in SIDE_TERMS}}
 

@@ -329,3 +329,13 @@ def test_a_run_where_nothing_happens_is_ok_and_closes(tmp_path):
     summary = case.run(s, tmp_path / "c")
     assert summary["status"] == "ok", summary.get("error")
     assert summary["energy"]["balance_error"] < 1e-6
+
+
+def test_a_vanishing_source_does_not_read_as_an_open_ledger(tmp_path):
+    """Found by the property test: absorptivity 5e-18 absorbs 1e-19 J, below the round-off of the
+    particles' heat content; the run is ok and its balance error must say the ledger closes."""
+    res = CliRunner().invoke(main, ["run", "--quiet", "--out", str(tmp_path / "c"), *SMALL,
+                                    "--set", "material.absorptivity=5.108421048501679e-18"])
+    assert res.exit_code == 0, res.output + res.stderr
+    summary = json.loads((tmp_path / "c" / "summary.json").read_text())
+    assert summary["status"] == "ok" and summary["energy"]["balance_error"] < 1e-6, summary["energy"]
