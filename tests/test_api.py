@@ -134,8 +134,10 @@ def test_sweep_round_trip(tmp_path):
         slswf.sweep(overrides=SMALL, grid={"laser.radius": "100 um"}, out=tmp_path / "t", progress=False)
 
 
-def test_a_script_without_a_main_guard_sweeps_on_two_processes(tmp_path):
-    """Spawned workers would import the script again and run it once more per worker."""
+@pytest.mark.parametrize("how", ["path", "module"])
+def test_a_script_without_a_main_guard_sweeps_on_two_processes(tmp_path, how):
+    """Spawned workers would import the script again (by its path, or by its name under -m) and run
+    it once more per worker."""
     import subprocess
     import sys
 
@@ -144,7 +146,8 @@ def test_a_script_without_a_main_guard_sweeps_on_two_processes(tmp_path):
         "print('the script ran')\n"
         f"sw = slswf.sweep(overrides={SMALL!r}, power=[2, 5], out='sw', jobs=2, progress=False)\n"
         "print(list(sw.table['status']))\n")
-    res = subprocess.run([sys.executable, "study.py"], cwd=tmp_path, capture_output=True, text=True, timeout=600)
+    cmd = [sys.executable, "study.py"] if how == "path" else [sys.executable, "-m", "study"]
+    res = subprocess.run(cmd, cwd=tmp_path, capture_output=True, text=True, timeout=600)
     assert res.returncode == 0, res.stderr
     assert res.stdout.count("the script ran") == 1 and "['ok', 'ok']" in res.stdout, res.stdout + res.stderr
 
