@@ -26,12 +26,13 @@ OUT = HERE / "out"
 STEPS = 20
 
 
-def measure(n: int, out: Path) -> dict:
-    """One thermal run of about n particles in this process's slswf."""
+def lattice_case(n: int, out: Path):
+    """(scene, bed) of the thermal run of about n particles: a lattice bed 5 layers deep, all five
+    thermal effects, one output segment of STEPS steps."""
     import numpy as np
 
     from slswf import bed as bed_mod
-    from slswf import case, scene
+    from slswf import scene
 
     r, layers = 50e-6, 5
     d = 2 * r * 0.99
@@ -49,6 +50,14 @@ def measure(n: int, out: Path) -> dict:
                           "numerics.timestep=1e-5", "numerics.cooldown=0", f"laser.speed={v}", f"laser.radius={rl}",
                           "output.dumps=false", f"numerics.output_interval={STEPS * 1e-5}",  # one segment: compute, not output
                           "bed.max_particles=2000000"])
+    return s, b
+
+
+def measure(n: int, out: Path) -> dict:
+    """One thermal run of about n particles in this process's slswf."""
+    from slswf import case
+
+    s, b = lattice_case(n, out)
     summ = case.run(s, out / f"throughput-{n}", bed=b)
     assert summ["status"] == "ok", summ["error"]
     return {"particles": summ["particles"], "steps": summ["steps"], "wall_time_s": summ["wall_time_s"],
