@@ -83,11 +83,14 @@ def local_surface(grid: Grid, xyz: np.ndarray, r: np.ndarray) -> np.ndarray:
     vertical ray through its disc meets (its own top for a particle seen from above)."""
     n = grid.nx * grid.ny
     top = np.full(n, -np.inf)
+    parts = []  # kept from the first pass: stamping the discs costs more than keeping them
     for pi, ix, iy, rho2 in _stamp(grid, xyz, r):
-        np.maximum.at(top, ix * grid.ny + iy, xyz[pi, 2] + np.sqrt(np.maximum(r[pi] ** 2 - rho2, 0.0)))
+        flat = ix * grid.ny + iy
+        np.maximum.at(top, flat, xyz[pi, 2] + np.sqrt(np.maximum(r[pi] ** 2 - rho2, 0.0)))
+        parts.append((pi, flat))
     out = np.full(len(r), -np.inf)
-    for pi, ix, iy, _ in _stamp(grid, xyz, r):
-        np.maximum.at(out, pi, top[ix * grid.ny + iy])
+    for pi, flat in parts:
+        np.maximum.at(out, pi, top[flat])
     return out
 
 
