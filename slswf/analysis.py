@@ -106,7 +106,7 @@ class Case:
 
     @cached_property
     def owner(self) -> np.ndarray:
-        return ray_cast(self.grid, self.xyz, self.radius)
+        return self.stamps.owner()
 
     @property
     def ts_sinter(self) -> float:

@@ -135,7 +135,7 @@ def test_figures_can_be_left_out(tmp_path):
     assert (tmp_path / "c" / "timeseries.csv").is_file()
 
 
-def test_disc_stamps_give_the_union_area_of_any_subset():
+def test_disc_stamps_give_the_union_area_of_any_subset_the_owners_and_the_surface():
     from slswf.core.geometry import DiscStamps, Grid, disc_union_area
 
     rng = np.random.default_rng(3)
@@ -146,3 +146,7 @@ def test_disc_stamps_give_the_union_area_of_any_subset():
     for frac in (0.0, 0.1, 0.5, 1.0):
         chosen = rng.random(300) < frac
         assert stamps.area(chosen) == disc_union_area(grid, xyz[chosen], r[chosen])
+    from slswf.core.geometry import local_surface, ray_cast
+
+    np.testing.assert_array_equal(stamps.owner(), ray_cast(grid, xyz, r))
+    np.testing.assert_array_equal(stamps.local_surface(), local_surface(grid, xyz, r))

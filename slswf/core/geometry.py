@@ -117,21 +117,42 @@ def disc_union_area(grid: Grid, xyz: np.ndarray, r: np.ndarray) -> float:
 
 
 class DiscStamps:
-    """The pixels of every particle's disc, found once: the union area of any subset of the
-    particles is then one pass over their pixels (for many subsets of one frozen bed: the melt
-    pool and the fused region at every output)."""
+    """The pixels of every particle's disc, found once (the costly part of every top-view question
+    on a large bed): the union area of any subset of the particles, the owner of each pixel seen
+    from above and the local surface height are then passes over these pixels (for many subsets
+    of one frozen bed: the melt pool and the fused region at every output)."""
 
     def __init__(self, grid: Grid, xyz: np.ndarray, r: np.ndarray):
         self.grid, self.n = grid, len(r)
-        parts = [(pi, ix * grid.ny + iy) for pi, ix, iy, _ in _stamp(grid, xyz, r)] if len(r) else []
-        self.particle = np.concatenate([p for p, _ in parts]) if parts else np.zeros(0, np.int64)
-        self.pixel = np.concatenate([f for _, f in parts]) if parts else np.zeros(0, np.int64)
+        parts = [(pi, ix * grid.ny + iy, rho2) for pi, ix, iy, rho2 in _stamp(grid, xyz, r)] if len(r) else []
+        self.particle = np.concatenate([p[0] for p in parts]) if parts else np.zeros(0, np.int64)
+        self.pixel = np.concatenate([p[1] for p in parts]) if parts else np.zeros(0, np.int64)
+        self._rho2 = np.concatenate([p[2] for p in parts]) if parts else np.zeros(0)
+        self._top = xyz[self.particle, 2] + np.sqrt(np.maximum(r[self.particle] ** 2 - self._rho2, 0.0))
 
     def area(self, chosen: np.ndarray) -> float:
         """Area of the union of the discs of the particles where `chosen` (bool, by particle) is set."""
         mask = np.zeros(self.grid.nx * self.grid.ny, dtype=bool)
         mask[self.pixel[chosen[self.particle]]] = True
         return float(mask.sum()) * self.grid.h**2
+
+    def owner(self) -> np.ndarray:
+        """As ray_cast: the particle each vertical ray meets highest (-1: the plate)."""
+        g = self.grid
+        owner = np.full(g.nx * g.ny, -1, dtype=np.int64)
+        order = np.lexsort((self._top, self.pixel))
+        flat, p = self.pixel[order], self.particle[order]
+        last = np.r_[flat[1:] != flat[:-1], True] if len(flat) else np.zeros(0, bool)
+        owner[flat[last]] = p[last]
+        return owner.reshape(g.nx, g.ny)
+
+    def local_surface(self) -> np.ndarray:
+        """As local_surface: for each particle, the highest point any vertical ray through its disc meets."""
+        top = np.full(self.grid.nx * self.grid.ny, -np.inf)
+        np.maximum.at(top, self.pixel, self._top)
+        out = np.full(self.n, -np.inf)
+        np.maximum.at(out, self.particle, top[self.pixel])
+        return out
 
 
 def disc_union_mask(grid: Grid, xyz: np.ndarray, r: np.ndarray) -> np.ndarray:

@@ -11,7 +11,7 @@ from scipy.sparse import csr_matrix
 from ..core.errors import SceneError
 from ..core.figures import subplots
 from ..core.fields import Sourced, Spec
-from ..core.geometry import local_surface, ray_cast, ray_columns
+from ..core.geometry import ray_cast, ray_columns
 from ..core.scan import BeamPath
 from ..core.text import fragment
 from .base import Effect, Law, Limit, StepState
@@ -158,15 +158,17 @@ def absorption_profile(case) -> tuple[np.ndarray, np.ndarray, float] | None:
     the depth above which 1 - 1/e of the absorbed energy was deposited, each particle's energy
     counted at its centre and its depth taken below the surface right above it (the highest point
     a vertical ray through its disc meets): a particle seen from above is one radius deep."""
+    if "_absorption_profile" in case.__dict__:  # the summary and the figure both ask
+        return case.__dict__["_absorption_profile"]
     p = case.particles
     if "laser_absorbed_J" not in p or p["laser_absorbed_J"].sum() <= 0:
         return None
-    xyz, r = case.xyz, case.radius
-    depth = np.maximum(local_surface(case.grid, xyz, r) - xyz[:, 2], 0.0)
+    depth = np.maximum(case.stamps.local_surface() - case.xyz[:, 2], 0.0)
     energy = p["laser_absorbed_J"].to_numpy()
     order = np.argsort(depth, kind="stable")
     cum = np.cumsum(energy[order]) / energy.sum()
-    return depth, energy, float(depth[order][np.searchsorted(cum, 1.0 - math.exp(-1.0))])
+    case.__dict__["_absorption_profile"] = out = (depth, energy, float(depth[order][np.searchsorted(cum, 1.0 - math.exp(-1.0))]))
+    return out
 
 
 def absorption_figure(case, depth: np.ndarray, energy: np.ndarray, penetration: float):
