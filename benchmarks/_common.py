@@ -45,3 +45,33 @@ def table(rows: list[dict], cols: list[str]) -> str:
 
 def echo(*a):
     print(*a, flush=True, file=sys.stdout)
+
+
+def variant_parser(doc: str):
+    """The arguments of a benchmark of scene variants: --set (for every variant) and --repeats."""
+    import argparse
+
+    ap = argparse.ArgumentParser(description=doc, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--set", dest="overrides", action="append", default=[], help="scene override for every variant")
+    ap.add_argument("--repeats", type=int, default=3)
+    return ap
+
+
+def run_variants(variants: list[tuple[str, list[str]]], overrides: list[str], repeats: int, prefix: str):
+    """Each variant of the built-in scene (label, its overrides) run `repeats` times, interleaved
+    (the machine's load hits every variant alike), in this process after a warm-up run (the first
+    LAMMPS instance of a process pays its loading). Returns ({label: [wall_time_s, ...]},
+    {label: its last summary})."""
+    from slswf import case, scene
+
+    OUT.mkdir(exist_ok=True)
+    case.run(scene.load(None, overrides), OUT / f"{prefix}-warmup")
+    walls: dict[str, list[float]] = {}
+    last: dict[str, dict] = {}
+    for _ in range(repeats):
+        for label, ov in variants:
+            summ = case.run(scene.load(None, overrides + ov), OUT / f"{prefix}-{label.replace(' ', '_')}")
+            assert summ["status"] == "ok", summ["error"]
+            walls.setdefault(label, []).append(summ["wall_time_s"])
+            last[label] = summ
+    return walls, last

@@ -6,12 +6,11 @@ medians of --repeats; the cost of one checkpoint and its size on disk.
     python benchmarks/checkpoint_cost.py [--repeats 3] [--set key.path=value ...]"""
 from __future__ import annotations
 
-import argparse
 import statistics
 
 import pandas as pd
 
-from _common import OUT, echo, table
+from _common import OUT, echo, run_variants, table, variant_parser
 from slswf import case, scene
 from slswf.engines import CHECKPOINT_FOLDER
 
@@ -19,20 +18,8 @@ VARIANTS = [("no checkpoints", []), ("checkpoint every output", ["numerics.check
 
 
 def main(argv=None):
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--set", dest="overrides", action="append", default=[], help="scene override for every variant")
-    ap.add_argument("--repeats", type=int, default=3)
-    a = ap.parse_args(argv)
-    OUT.mkdir(exist_ok=True)
-    case.run(scene.load(None, a.overrides), OUT / "checkpoint-warmup")  # the first LAMMPS instance pays its loading
-    walls: dict[str, list[float]] = {}
-    last: dict[str, dict] = {}
-    for _ in range(a.repeats):
-        for label, ov in VARIANTS:  # interleaved: the machine's load hits both alike
-            summ = case.run(scene.load(None, a.overrides + ov), OUT / f"checkpoint-{label.replace(' ', '_')}")
-            assert summ["status"] == "ok", summ["error"]
-            walls.setdefault(label, []).append(summ["wall_time_s"])
-            last[label] = summ
+    a = variant_parser(__doc__).parse_args(argv)
+    walls, last = run_variants(VARIANTS, a.overrides, a.repeats, "checkpoint")
     keep, case.remove_checkpoint = case.remove_checkpoint, lambda folder: None  # keep the last checkpoint to weigh it
     try:
         out = OUT / "checkpoint-kept"

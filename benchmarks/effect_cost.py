@@ -5,13 +5,11 @@ simulated time (same process, after a warm-up run; the variants interleaved, med
     python benchmarks/effect_cost.py [--repeats 3] [--set key.path=value ...]"""
 from __future__ import annotations
 
-import argparse
 import statistics
 
 import pandas as pd
 
-from _common import OUT, echo, table
-from slswf import case, scene
+from _common import OUT, echo, run_variants, table, variant_parser
 from slswf.effects import REGISTRY
 
 
@@ -26,28 +24,15 @@ def variants() -> list[tuple[str, list[str]]]:
 
 
 def main(argv=None):
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--set", dest="overrides", action="append", default=[], help="scene override for every variant")
-    ap.add_argument("--repeats", type=int, default=3)
-    a = ap.parse_args(argv)
-    OUT.mkdir(exist_ok=True)
-    case.run(scene.load(None, a.overrides), OUT / "effects-warmup")  # the first LAMMPS instance of a process pays its loading
-    walls: dict[str, list[float]] = {}
-    last: dict[str, dict] = {}
-    for _ in range(a.repeats):
-        for label, ov in variants():  # interleaved: the machine's load hits every variant alike
-            s = scene.load(None, a.overrides + ov)
-            summ = case.run(s, OUT / f"effects-{label.replace(' ', '_')}")
-            assert summ["status"] == "ok", summ["error"]
-            walls.setdefault(label, []).append(summ["wall_time_s"])
-            last[label] = summ
+    a = variant_parser(__doc__).parse_args(argv)
+    walls, last = run_variants(variants(), a.overrides, a.repeats, "effects")
     rows = [{"variant": label, "dt_s": summ["timestep_s"], "steps": summ["steps"], "wall_time_s": statistics.median(walls[label]),
              "peak_K": summ["peak_temperature_K"], "fused_particles": summ["fused"]["particles"]} for label, summ in last.items()]
     base = rows[0]["wall_time_s"]
     for r in rows:
         r["wall_ratio"] = r["wall_time_s"] / base
         r["us_per_step"] = 1e6 * r["wall_time_s"] / r["steps"]
-    echo(f"Table 1 case ({summ['particles']} particles): cost of each effect for the same simulated time")
+    echo(f"Table 1 case ({next(iter(last.values()))['particles']} particles): cost of each effect for the same simulated time")
     echo(table(rows, ["variant", "dt_s", "steps", "wall_time_s", "wall_ratio", "us_per_step", "peak_K", "fused_particles"]))
     pd.DataFrame(rows).to_csv(OUT / "effect_cost.csv", index=False)
 

@@ -19,7 +19,7 @@ from scipy.spatial import cKDTree
 
 from . import scene as scene_mod
 from .casefolder import atomic_write
-from .core.geometry import DiscStamps, Grid, disc_union_area, disc_union_mask, ray_cast  # noqa: F401 (Grid: the type of Case.grid)
+from .core.geometry import DiscStamps, Grid, disc_union_area  # noqa: F401 (Grid: the type of Case.grid)
 from .core.scan import BeamPath
 from .effects import LEDGER_TERMS, LOSSES, SIDE_TERMS, SOURCES, enabled, fusion_temperature
 from .model import exposure_grid
@@ -36,17 +36,25 @@ class Frame:
     xyz: np.ndarray
 
 
-def read_dump(path: Path, dt: float) -> list[Frame]:
-    """Frames of a LAMMPS dump with a temperature column, via MDAnalysis' DumpReader."""
+def open_dump(path: Path):
+    """A LAMMPS dump with a temperature column as an MDAnalysis Universe (its 'Å' are metres: MDAnalysis
+    reads the SI numbers unchanged)."""
     with warnings.catch_warnings():
         # masses and dt are not in a dump, and we do not need them; MDAnalysis' progress bars
         # warn in a notebook without ipywidgets, and we do not use them
         warnings.simplefilter("ignore")
         import MDAnalysis as mda  # deferred on purpose: heavy, and only needed where dumps are read
 
-        u = mda.Universe(str(path), format="LAMMPSDUMP", additional_columns=["temperature"])
-        order = np.argsort(u.atoms.ids)
-        frames = []
+        return mda.Universe(str(path), format="LAMMPSDUMP", additional_columns=["temperature"])
+
+
+def read_dump(path: Path, dt: float) -> list[Frame]:
+    """Frames of a LAMMPS dump with a temperature column, via MDAnalysis' DumpReader."""
+    u = open_dump(path)
+    order = np.argsort(u.atoms.ids)
+    frames = []
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # as in open_dump: reading a frame warns of the same
         for ts in u.trajectory:
             step = int(ts.data["step"])
             frames.append(Frame(step, step * dt, np.asarray(ts.data["temperature"], float)[order], np.asarray(ts.positions, float)[order]))
@@ -185,7 +193,7 @@ class Case:
         band = np.abs(across - p[0] @ n) <= self.scene.laser.radius + r
         segments, continuous = self._bead(xyz[band], r[band], along[band] - p[0] @ u, float(np.linalg.norm(p[1] - p[0])))
         out.update({
-            "area_m2": disc_union_area(self.grid, xyz, r),
+            "area_m2": self.stamps.area(m),
             "length_m": float((along + r).max() - (along - r).min()),
             "width_m": float((across + r).max() - (across - r).min()),
             "depth_m": float((xyz[:, 2] + r).max() - (xyz[:, 2] - r).min()),
@@ -223,7 +231,7 @@ class Case:
 
     def fused_image(self) -> np.ndarray:
         m = self.fused_mask()
-        return disc_union_mask(self.grid, self.xyz[m], self.radius[m])
+        return self.stamps.mask(m)
 
     def energy(self) -> dict:
         """Cumulative energies at the end (J; losses positive) and how well the ledger closes:

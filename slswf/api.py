@@ -14,7 +14,6 @@ as the CLI exits with status 2. Units are SI; a scene value may carry its unit (
 from __future__ import annotations
 
 import json
-import warnings
 from collections.abc import Iterable, Iterator, Mapping, Sequence
 from functools import cached_property
 from pathlib import Path
@@ -101,7 +100,7 @@ def sweep(scene: SceneLike = None, power: Sequence[float] | None = None, speed: 
         if values is not None:
             if isinstance(values, (str, bytes)) or not isinstance(values, Iterable):
                 raise SceneError(key, f"give a list of values, not {values!r}")
-            axes.append((key, [v.item() if hasattr(v, "item") and hasattr(v, "dtype") else v for v in values]))
+            axes.append((key, scene_mod.plain(list(values))))
     points = sweep_mod.points(axes)
     raw = _tables(scene, overrides)
     scenes = sweep_mod.resolve_tables(raw, points)
@@ -249,11 +248,7 @@ class Case:
         dump = self.folder / "dump.lammpstrj"
         if not dump.is_file():
             raise FileNotFoundError(f"{dump} does not exist (output.dumps was false)")
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")  # no masses in a dump; MDAnalysis' notebook progress bars
-            import MDAnalysis as mda  # deferred on purpose: heavy, and only needed where dumps are read
-
-            return mda.Universe(str(dump), format="LAMMPSDUMP", additional_columns=["temperature"])
+        return analysis.open_dump(dump)
 
     @property
     def plot(self) -> Plots:

@@ -82,11 +82,10 @@ def run(scene: Scene, out: Path, bed: bed_mod.BedData | None = None, progress: b
             raise refusal or SceneError("--out", f"another rank could not take part in the run into {out}")
         old = read_summary(out) or {}
         resume = _resumable(out, key, eng)
-        if resume is not None:  # a stopped run continues: its deck, log and dump so far stay
-            remove_ours(out, [SUMMARY] + [f for f in RUN_FILES if f not in RESUMED_FILES]
-                        + [f for e in REGISTRY.values() for f in e.outputs])
-        else:
-            remove_ours(out, [SUMMARY] + RUN_FILES + [f for e in REGISTRY.values() for f in e.outputs])  # no old "ok" beside new files
+        kept = RESUMED_FILES if resume is not None else []  # a stopped run continues: its deck, log and dump so far stay
+        remove_ours(out, [SUMMARY] + [f for f in RUN_FILES if f not in kept]
+                    + [f for e in REGISTRY.values() for f in e.outputs])  # no old "ok" beside new files
+        if resume is None:
             remove_checkpoint(out)
         vtk_series.remove(out)
         figures = out / "figures"
@@ -159,13 +158,14 @@ def summarise(out: Path, info: dict, model: Model, ts: Timestep, engine: str = "
     atomic_write(out / "timeseries.csv", series.to_csv(index=False, float_format="%.10g"))
     peak, t_peak = case.peak()
     scene = model.scene
-    check_energy(case.energy(), scene, ts, engine, model)
+    energy = case.energy()
+    check_energy(energy, scene, ts, engine, model)
     summary = {
         "status": "ok", "error": None, "engine": engine, "engine_version": info["engine_version"], "slswf_version": __version__,
         "particles": info["particles"], "ranks": info.get("ranks", 1), "timestep_s": ts.dt, "steps": ts.steps,
         "simulated_time_s": ts.steps * ts.dt, "wall_time_s": info["wall_time_s"],
         "peak_temperature_K": peak, "peak_temperature_C": kelvin_to_celsius(peak), "time_of_peak_s": t_peak,
-        "fused": case.fused(), "energy": case.energy(), "degraded_particles": case.degraded(), "warnings": case.warnings(),
+        "fused": case.fused(), "energy": energy, "degraded_particles": case.degraded(), "warnings": case.warnings(),
         "effects": list(scene.effects.enabled),
         "timestep_limit": {"effect": ts.binding.effect, "dt_max_s": ts.binding.dt_max} if ts.binding else None,
         "bed": model.bed.info.get("stats", {}) | {"effective_conductivity_W_mK": model.effective_conductivity(),

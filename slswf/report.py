@@ -17,17 +17,32 @@ from .effects import REGISTRY
 MM = 1e3
 
 
-def _top_view(ax, case: Case, temperature: np.ndarray, vmin: float, vmax: float, title: str):
-    own = case.owner
-    img = np.full(own.shape, np.nan)
-    seen = own >= 0
-    img[seen] = temperature[own[seen]] - 273.15
+def _extent(case: Case) -> tuple[float, float, float, float]:
     g = case.grid
-    extent = (0, g.nx * g.h * MM, 0, g.ny * g.h * MM)
-    im = ax.imshow(img.T, origin="lower", extent=extent, cmap="inferno", vmin=vmin - 273.15, vmax=vmax - 273.15, interpolation="nearest")
+    return (0, g.nx * g.h * MM, 0, g.ny * g.h * MM)
+
+
+def _top_image(case: Case, temperature: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The top view of `temperature` (°C per pixel, NaN where the plate shows) and where it is
+    at or above T_s."""
+    own = case.owner
+    seen = own >= 0
+    img = np.full(own.shape, np.nan)
+    img[seen] = temperature[own[seen]] - 273.15
     hot = np.where(seen, temperature[np.maximum(own, 0)], np.nan) >= case.ts_sinter
+    return img, hot
+
+
+def _hot_contour(ax, case: Case, hot: np.ndarray) -> None:
     if hot.any():
-        ax.contour(hot.T.astype(float), levels=[0.5], colors="cyan", linewidths=0.8, extent=extent, origin="lower")
+        ax.contour(hot.T.astype(float), levels=[0.5], colors="cyan", linewidths=0.8, extent=_extent(case), origin="lower")
+
+
+def _top_view(ax, case: Case, temperature: np.ndarray, vmin: float, vmax: float, title: str):
+    img, hot = _top_image(case, temperature)
+    im = ax.imshow(img.T, origin="lower", extent=_extent(case), cmap="inferno", vmin=vmin - 273.15, vmax=vmax - 273.15,
+                   interpolation="nearest")
+    _hot_contour(ax, case, hot)
     ax.set_title(title, fontsize=9)
     ax.set_xlabel("x (mm)")
     ax.set_ylabel("y (mm)")
@@ -66,32 +81,22 @@ def temperature_movie(case: Case, path: Path, fps: int = 10) -> Path | None:
     vmin = case.scene.bed.temperature
     vmax = max(max(float(f.temperature.max()) for f in case.frames), vmin + 1)
     beam = BeamPath(case.scene.laser) if case.scene.effects.laser else None
-    own = case.owner
-    seen = own >= 0
     fig, ax = subplots(figsize=(7, 2.9))
     first = case.frames[0]
     im = _top_view(ax, case, first.temperature, vmin, vmax, "")
     fig.colorbar(im, ax=ax, label="temperature (°C)", shrink=0.8)
     marker, = ax.plot([], [], "w+", ms=9)
-    g = case.grid
-    extent = (0, g.nx * g.h * MM, 0, g.ny * g.h * MM)
-    drawn: list = []
 
     def show(f) -> None:
-        img = np.full(own.shape, np.nan)
-        img[seen] = f.temperature[own[seen]] - 273.15
+        img, hot = _top_image(case, f.temperature)
         im.set_data(img.T)
-        for c in drawn:
+        for c in ax.collections[:]:  # the previous frame's contour
             c.remove()
-        drawn.clear()
-        for c in ax.collections[:]:  # the first frame's contour, drawn by _top_view
-            c.remove()
-        hot = np.where(seen, f.temperature[np.maximum(own, 0)], np.nan) >= case.ts_sinter
-        if hot.any():
-            drawn.append(ax.contour(hot.T.astype(float), levels=[0.5], colors="cyan", linewidths=0.8, extent=extent, origin="lower"))
+        _hot_contour(ax, case, hot)
         ax.set_title(f"t = {f.time * 1e3:.2f} ms, max {f.temperature.max() - 273.15:.0f} °C", fontsize=9)
         on = beam is not None and f.time <= case.scene.laser.scan_time
-        marker.set_data(*(([beam.position(f.time)[0] * MM], [beam.position(f.time)[1] * MM]) if on else ([], [])))
+        x, y = beam.position(f.time) * MM if on else (None, None)
+        marker.set_data(([x], [y]) if on else ([], []))
 
     show(first)
     fig.canvas.draw()  # lay out once (constrained), then keep that layout for every frame
@@ -143,8 +148,7 @@ def draw_fused_region(case: Case, ax=None):
     if ax is None:
         _, ax = subplots(figsize=(7, 2.8))
     img = case.fused_image()
-    g = case.grid
-    extent = (0, g.nx * g.h * MM, 0, g.ny * g.h * MM)
+    extent = _extent(case)
     pk = case.particles["peak_temperature_K"].to_numpy()
     own = case.owner
     peak_img = np.where(own >= 0, pk[np.maximum(own, 0)], np.nan) - 273.15

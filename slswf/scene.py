@@ -415,14 +415,14 @@ def set_values(raw: dict[str, Any], values: dict[str, Any]) -> dict[str, Any]:
             if not isinstance(nxt, dict):
                 raise SceneError(str(key), f"{p} is not a table")
             node = nxt
-        node[path[-1]] = _plain(value)
+        node[path[-1]] = plain(value)
     return raw
 
 
-def _plain(value: Any) -> Any:
+def plain(value: Any) -> Any:
     """numpy scalars and arrays as Python numbers and lists (the scene's types are strict)."""
     if hasattr(value, "dtype") and hasattr(value, "tolist"):
         return value.tolist()
     if isinstance(value, (list, tuple)):
-        return [_plain(v) for v in value]
+        return [plain(v) for v in value]
     return value

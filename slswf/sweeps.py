@@ -4,9 +4,9 @@ the resolved scene is unchanged) and reruns failed or missing ones."""
 from __future__ import annotations
 
 import itertools
-import sys
 import os
 import re
+import sys
 import tomllib
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from contextlib import contextmanager

@@ -146,7 +146,14 @@ def test_disc_stamps_give_the_union_area_of_any_subset_the_owners_and_the_surfac
     for frac in (0.0, 0.1, 0.5, 1.0):
         chosen = rng.random(300) < frac
         assert stamps.area(chosen) == disc_union_area(grid, xyz[chosen], r[chosen])
-    from slswf.core.geometry import local_surface, ray_cast
+    from slswf.core.geometry import ray_cast
 
     np.testing.assert_array_equal(stamps.owner(), ray_cast(grid, xyz, r))
-    np.testing.assert_array_equal(stamps.local_surface(), local_surface(grid, xyz, r))
+    # the local surface by brute force: every pixel centre against every sphere
+    px, py = np.meshgrid(grid.xc, grid.yc, indexing="ij")
+    rho2 = (px.ravel()[:, None] - xyz[:, 0]) ** 2 + (py.ravel()[:, None] - xyz[:, 1]) ** 2  # (pixels, particles)
+    inside = rho2 <= r**2
+    hit = np.where(inside, xyz[:, 2] + np.sqrt(np.maximum(r**2 - rho2, 0.0)), -np.inf).max(axis=1)
+    expected = np.array([hit[inside[:, i]].max() for i in range(len(r))])
+    np.testing.assert_allclose(stamps.local_surface(), expected, rtol=0, atol=1e-15)
+    np.testing.assert_array_equal(stamps.mask(chosen).ravel(), inside[:, chosen].any(axis=1))

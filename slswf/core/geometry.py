@@ -78,22 +78,6 @@ def ray_cast(grid: Grid, xyz: np.ndarray, r: np.ndarray) -> np.ndarray:
     return owner.reshape(grid.nx, grid.ny)
 
 
-def local_surface(grid: Grid, xyz: np.ndarray, r: np.ndarray) -> np.ndarray:
-    """For each particle, the height of the bed's top surface above it: the highest point any
-    vertical ray through its disc meets (its own top for a particle seen from above)."""
-    n = grid.nx * grid.ny
-    top = np.full(n, -np.inf)
-    parts = []  # kept from the first pass: stamping the discs costs more than keeping them
-    for pi, ix, iy, rho2 in _stamp(grid, xyz, r):
-        flat = ix * grid.ny + iy
-        np.maximum.at(top, flat, xyz[pi, 2] + np.sqrt(np.maximum(r[pi] ** 2 - rho2, 0.0)))
-        parts.append((pi, flat))
-    out = np.full(len(r), -np.inf)
-    for pi, flat in parts:
-        np.maximum.at(out, pi, top[flat])
-    return out
-
-
 def ray_columns(grid: Grid, xyz: np.ndarray, r: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Every sphere each vertical ray goes through: (pixel, particle, chord length) for every pixel
     centre inside every disc, sorted by pixel and, within a pixel, from the top down (by the
@@ -124,17 +108,21 @@ class DiscStamps:
 
     def __init__(self, grid: Grid, xyz: np.ndarray, r: np.ndarray):
         self.grid, self.n = grid, len(r)
-        parts = [(pi, ix * grid.ny + iy, rho2) for pi, ix, iy, rho2 in _stamp(grid, xyz, r)] if len(r) else []
+        parts = [(pi, ix * grid.ny + iy, xyz[pi, 2] + np.sqrt(np.maximum(r[pi] ** 2 - rho2, 0.0)))
+                 for pi, ix, iy, rho2 in _stamp(grid, xyz, r)] if len(r) else []
         self.particle = np.concatenate([p[0] for p in parts]) if parts else np.zeros(0, np.int64)
         self.pixel = np.concatenate([p[1] for p in parts]) if parts else np.zeros(0, np.int64)
-        self._rho2 = np.concatenate([p[2] for p in parts]) if parts else np.zeros(0)
-        self._top = xyz[self.particle, 2] + np.sqrt(np.maximum(r[self.particle] ** 2 - self._rho2, 0.0))
+        self._top = np.concatenate([p[2] for p in parts]) if parts else np.zeros(0)  # where the ray meets the sphere
 
-    def area(self, chosen: np.ndarray) -> float:
-        """Area of the union of the discs of the particles where `chosen` (bool, by particle) is set."""
+    def mask(self, chosen: np.ndarray) -> np.ndarray:
+        """The pixels (nx, ny) inside the discs of the particles where `chosen` (bool, by particle) is set."""
         mask = np.zeros(self.grid.nx * self.grid.ny, dtype=bool)
         mask[self.pixel[chosen[self.particle]]] = True
-        return float(mask.sum()) * self.grid.h**2
+        return mask.reshape(self.grid.nx, self.grid.ny)
+
+    def area(self, chosen: np.ndarray) -> float:
+        """Area of the union of the discs of the particles where `chosen` is set."""
+        return float(self.mask(chosen).sum()) * self.grid.h**2
 
     def owner(self) -> np.ndarray:
         """As ray_cast: the particle each vertical ray meets highest (-1: the plate)."""
@@ -147,7 +135,8 @@ class DiscStamps:
         return owner.reshape(g.nx, g.ny)
 
     def local_surface(self) -> np.ndarray:
-        """As local_surface: for each particle, the highest point any vertical ray through its disc meets."""
+        """For each particle, the height of the bed's top surface above it: the highest point any
+        vertical ray through its disc meets (its own top for a particle seen from above)."""
         top = np.full(self.grid.nx * self.grid.ny, -np.inf)
         np.maximum.at(top, self.pixel, self._top)
         out = np.full(self.n, -np.inf)

@@ -8,8 +8,9 @@ and `state.json` (slswf's global state: the segment reached, the ledger rows so 
 records, the effects' work between segments, the wall time used, and a key of everything the
 run depends on). It is written into `checkpoint.new/` and renamed into place, so a kill at any
 moment leaves either the previous checkpoint or the new one whole. A rerun resumes only when
-the key matches (same deck, bed, initial temperatures and slswf version); any other checkpoint
-is removed and the case starts from zero.
+the key matches (`run_key`: the same resolved scene, deck, bed, initial temperatures, engine
+version, number of ranks, slswf version and code); any other checkpoint is removed and the case
+starts from zero.
 
 Checkpoints are written every `numerics.checkpoint_interval` seconds of wall time (0: after
 every output) and, whatever that setting, when the process receives SIGUSR1 or SIGTERM (Slurm

@@ -74,7 +74,8 @@ def _checkpoint_if_asked(engine: Engine, schedule: Schedule, folder: Path, key: 
             raise Interrupted(f"interrupted by a signal at t = {t:.6g} s; the {engine.name} engine writes no "
                               f"checkpoints: a rerun starts the case again")
         return
-    if not (asked or not engine.agree(not schedule.due())):
+    due = not engine.agree(not schedule.due())  # any rank's clock
+    if not (asked or due):
         return
     failed = _on_rank_0(engine, lambda: prepare_new(folder))  # every rank learns of a failure: no rank waits for ever
     if failed is None:

@@ -27,6 +27,9 @@ from ..deck import run_deck
 from ..engines import build_bed, mpiexec_path
 
 MANIFEST = "manifest.json"
+_NAME = re.compile(r"^[A-Za-z0-9_.-]{1,64}$")
+_TIME = re.compile(r"^(\d+-)?\d{1,3}(:\d{2}){0,2}$")  # minutes, MM:SS, HH:MM:SS, D-HH[:MM[:SS]]
+
 # seconds before the time limit that Slurm signals a task to checkpoint: one output interval of
 # a large case must fit (the checkpoint is written at the end of the segment under way); at most
 # a quarter of a short limit, so that a task still gets most of its time
@@ -50,8 +53,6 @@ def time_limit_s(text: str) -> int:
 
 def signal_lead_s(time_limit: str) -> int:
     return max(1, min(SIGNAL_LEAD_S, time_limit_s(time_limit) // 4))
-_NAME = re.compile(r"^[A-Za-z0-9_.-]{1,64}$")
-_TIME = re.compile(r"^(\d+-)?\d{1,3}(:\d{2}){0,2}$")  # minutes, MM:SS, HH:MM:SS, D-HH[:MM[:SS]]
 
 
 @dataclass(frozen=True)
