@@ -302,9 +302,14 @@ class Sweep:
     @property
     def cases(self) -> list[Case]:
         """Every case of the table, in its order (failed ones too: look at `.ok`)."""
-        return [Case(self.folder / d) if (self.folder / d / SUMMARY).is_file()
-                else Case(self.folder / d, _summary=failed_summary("no summary.json: the case did not finish"))
-                for d in self.table["case_dir"]]
+        return [self._case(d) for d in self.table["case_dir"]]
+
+    def _case(self, name: str) -> Case:
+        """A case folder of the sweep; one without summary.json (killed, or not run yet) as failed."""
+        folder = self.folder / name
+        if (folder / SUMMARY).is_file():
+            return Case(folder)
+        return Case(folder, _summary=failed_summary("no summary.json: the case did not finish"))
 
     def case(self, **values: float) -> Case:
         """The case of one grid point: sw.case(power_W=4, speed_m_s=0.5)."""
@@ -316,7 +321,7 @@ class Sweep:
             t = t[np.isclose(col, v, rtol=1e-9, atol=0)] if pd.api.types.is_numeric_dtype(col) else t[col == v]
         if len(t) != 1:
             raise KeyError(f"{len(t)} cases match {values}")
-        return Case(self.folder / t["case_dir"].iloc[0])
+        return self._case(t["case_dir"].iloc[0])
 
     @property
     def plot(self) -> SweepPlots:

@@ -160,3 +160,14 @@ def test_numpy_values_and_bad_override_types():
         with pytest.raises(slswf.SceneError) as err:
             slswf.load_scene(overrides=bad)
         assert err.value.field == "overrides"
+
+
+def test_a_sweep_lists_a_case_that_never_finished_as_failed(tmp_path):
+    (tmp_path / "done").mkdir()
+    (tmp_path / "done" / "summary.json").write_text(json.dumps({"status": "ok", "error": None}))
+    (tmp_path / "killed").mkdir()  # no summary.json: the run was killed
+    pd.DataFrame({"power_W": [2.0, 5.0], "speed_m_s": [0.5, 0.5], "status": ["ok", "failed"],
+                  "case_dir": ["done", "killed"]}).to_csv(tmp_path / "sweep.csv", index=False)
+    done, killed = slswf.Sweep(tmp_path).cases
+    assert done.ok and not killed.ok and "did not finish" in killed.error
+    assert slswf.Sweep(tmp_path).case(power_W=5.0000000001, speed_m_s=0.5).folder == tmp_path / "killed"

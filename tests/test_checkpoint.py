@@ -197,3 +197,20 @@ def test_resume_deck_reads_the_restart_and_sets_no_initial_temperature():
                                 "dump_modify     field colname c_T[1] temperature sort id append yes"]
     with pytest.raises(ValueError, match="does not recognise"):
         resume_deck("units si\n", "x")
+
+
+def test_only_a_whole_checkpoint_of_this_run_is_continued(tmp_path):
+    from slswf.engines import checkpoint
+
+    state = {"key": "k", "segment": 3, "step": 30, "time_s": 3e-3, "rows": [], "wall_time_s": 1.0, "engine": {}, "works": []}
+    d = tmp_path / checkpoint.FOLDER
+    d.mkdir()
+    (d / checkpoint.STATE).write_text(json.dumps(state))
+    assert checkpoint.load(tmp_path, "k") is None  # no restart file beside it
+    (d / checkpoint.RESTART).write_bytes(b"restart")
+    assert checkpoint.load(tmp_path, "k")["step"] == 30 and checkpoint.load(tmp_path, "other") is None
+    for bad in ("[]", "{", json.dumps({k: v for k, v in state.items() if k != "rows"})):
+        (d / checkpoint.STATE).write_text(bad)
+        assert checkpoint.load(tmp_path, "k") is None, bad
+    checkpoint.remove(tmp_path)
+    assert not d.exists()

@@ -233,3 +233,10 @@ def test_real_slurm_time_limit_signal_checkpoints_and_resubmit_continues(tmp_pat
     res = run(main, ["run", "--quiet", *args, "--set", "laser.power=5", "--set", "laser.speed=1", "--out", str(whole)])
     assert res.exit_code == 0, res.output + res.stderr
     assert_same_run(whole, case)
+
+
+def test_the_checkpoint_signal_comes_ahead_of_the_time_limit_by_at_most_a_quarter_of_it():
+    assert [slurm.time_limit_s(t) for t in ("30", "05:30", "01:00:00", "1-00", "1-02:03", "2-01:02:03")] == \
+        [1800, 330, 3600, 86400, 93780, 176523]
+    assert [slurm.signal_lead_s(t) for t in ("1", "05:30", "30", "1-00")] == [15, 82, 120, 120]
+    assert "#SBATCH --signal=B:USR1@15" in slurm.batch_script(Path("/b"), "x", [0], slurm.SlurmOptions(time="1"))
