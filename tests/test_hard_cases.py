@@ -231,6 +231,7 @@ def test_property_max_principle_and_energy(tmp_path_factory, chain):
     assert summary["status"] == "ok", summary["error"]
     parts = pd.read_csv(folder / "case" / "particles.csv")
     final = parts["final_temperature_K"].to_numpy()
-    assert final.min() >= temps.min() - 1e-9 and final.max() <= temps.max() + 1e-9
+    tol = 1e-9 + 5e-10 * float(np.abs(temps).max())  # particles.csv holds 10 significant digits (%.10g)
+    assert final.min() >= temps.min() - tol and final.max() <= temps.max() + tol
     C = model.capacity
     assert float(C @ final) == pytest.approx(float(C @ temps), rel=1e-12)
