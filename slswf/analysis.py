@@ -15,14 +15,14 @@ import numpy as np
 import pandas as pd
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
-from scipy.spatial import cKDTree
 
 from . import scene as scene_mod
 from .casefolder import atomic_write
-from .core.geometry import DiscStamps, Grid, disc_union_area  # noqa: F401 (Grid: the type of Case.grid)
+from .core.geometry import DiscStamps, Grid, disc_union_area, touching_pairs  # noqa: F401 (Grid: the type of Case.grid)
 from .core.scan import BeamPath
 from .effects import LEDGER_TERMS, LOSSES, SIDE_TERMS, SOURCES, enabled, fusion_temperature
 from .model import exposure_grid
+from .tracks import track_of, track_table
 
 TIMESERIES_COLUMNS = ["time_s", "laser_x_m", "laser_y_m", "max_temperature_K", "mean_temperature_K", "melt_particles", "melt_area_m2", "laser_absorbed_J",
                       "fused_particles", "fused_area_m2"]  # the last two: fused at any step up to time_s
@@ -113,6 +113,12 @@ class Case:
         return DiscStamps(self.grid, self.xyz, self.radius)
 
     @cached_property
+    def tracks(self) -> pd.DataFrame:
+        """tracks.csv: each track of the scan, what it fused and how it joined the one before
+        (slswf/tracks.py)."""
+        return track_table(self)
+
+    @cached_property
     def owner(self) -> np.ndarray:
         return self.stamps.owner()
 
@@ -130,8 +136,9 @@ class Case:
         return self.particles["peak_temperature_K"].to_numpy() >= self.t_fuse
 
     def add_effect_columns(self) -> None:
-        """Append the enabled effects' per-particle columns to particles.csv."""
-        extra: dict[str, np.ndarray] = {}
+        """Append the track that fused each particle (fused_by_track, from 1; 0: not fused) and the
+        enabled effects' per-particle columns to particles.csv."""
+        extra: dict[str, np.ndarray] = {"fused_by_track": track_of(self)[1] + 1}
         for e in self.effects:
             extra.update(e.particle_columns(self))
         if extra:
@@ -185,8 +192,8 @@ class Case:
                "taken_at_s": float(self.ledger["time_s"].iloc[-1]), "segments": 0, "continuous": False}
         if not m.any():
             return out
-        p = np.asarray(self.scene.laser.path, float)
-        u = (p[1] - p[0]) / np.linalg.norm(p[1] - p[0])  # along the first path segment
+        p = np.asarray(self.scene.laser.tracks[0], float)
+        u = (p[1] - p[0]) / np.linalg.norm(p[1] - p[0])  # along the first track's first segment
         n = np.array([-u[1], u[0]])
         along, across = xyz[:, :2] @ u, xyz[:, :2] @ n
         # the bead along the first segment: its fused particles within a beam radius of the track
@@ -209,11 +216,7 @@ class Case:
         n = len(r)
         if n == 0:
             return 0, False
-        tree = cKDTree(xyz)
-        pairs = tree.query_pairs(2 * float(r.max()), output_type="ndarray")
-        if len(pairs):
-            d = np.linalg.norm(xyz[pairs[:, 0]] - xyz[pairs[:, 1]], axis=1)
-            pairs = pairs[d <= (r[pairs[:, 0]] + r[pairs[:, 1]]) * (1 + 1e-9)]
+        pairs = touching_pairs(xyz, r)
         g = coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])) if len(pairs) else ([], ([], [])), shape=(n, n))
         count, label = connected_components(g, directed=False)
         for k in range(count):

@@ -11,7 +11,7 @@ import numpy as np
 
 from . import __version__
 from . import bed as bed_mod
-from . import vtk_series
+from . import tracks, vtk_series
 from .analysis import Case
 from .casefolder import SUMMARY, atomic_write, claim, exclusive, failed_summary, read_summary, remove_ours, write_json
 from .core.paths import check_path
@@ -30,7 +30,7 @@ from .stability import Timestep, check_scene, choose
 # (above all an old "ok" summary) stands beside new results
 # the files a resumed run goes on writing (the rest it writes anew at the end)
 RESUMED_FILES = ["in.lammps", "log.lammps", "dump.lammpstrj", "bed.bpm.data"]
-RUN_FILES = ["timeseries.csv", "ledger.csv", "particles.csv", "dump.lammpstrj", "run.json", "traceback.txt",
+RUN_FILES = ["timeseries.csv", "tracks.csv", "ledger.csv", "particles.csv", "dump.lammpstrj", "run.json", "traceback.txt",
              "in.lammps", "log.lammps", "bed.bpm.data", "in.liggghts", "log.liggghts", "stdout.liggghts", "dump.liggghts",
              "exposure.liggghts", "bed.liggghts.data", "reference.json"]
 
@@ -156,6 +156,7 @@ def summarise(out: Path, info: dict, model: Model, ts: Timestep, engine: str = "
     case.add_effect_columns()
     series = case.timeseries()
     atomic_write(out / "timeseries.csv", series.to_csv(index=False, float_format="%.10g"))
+    atomic_write(out / "tracks.csv", case.tracks.to_csv(index=False, float_format="%.10g"))
     peak, t_peak = case.peak()
     scene = model.scene
     energy = case.energy()
@@ -165,7 +166,7 @@ def summarise(out: Path, info: dict, model: Model, ts: Timestep, engine: str = "
         "particles": info["particles"], "ranks": info.get("ranks", 1), "timestep_s": ts.dt, "steps": ts.steps,
         "simulated_time_s": ts.steps * ts.dt, "wall_time_s": info["wall_time_s"],
         "peak_temperature_K": peak, "peak_temperature_C": kelvin_to_celsius(peak), "time_of_peak_s": t_peak,
-        "fused": case.fused(), "energy": energy, "degraded_particles": case.degraded(), "warnings": case.warnings(),
+        "fused": case.fused() | tracks.summary(case.tracks), "energy": energy, "degraded_particles": case.degraded(), "warnings": case.warnings(),
         "effects": list(scene.effects.enabled),
         "timestep_limit": {"effect": ts.binding.effect, "dt_max_s": ts.binding.dt_max} if ts.binding else None,
         "bed": model.bed.info.get("stats", {}) | {"effective_conductivity_W_mK": model.effective_conductivity(),

@@ -318,6 +318,14 @@ def check(scene, overrides):
         click.echo(f"# contact conductance: contact radius ratio {c['contact_radius_ratio']:.4g} (from {c['contact_radius_ratio_from']}); "
                    f"bed conductivity {c['network_conductivity_W_mK']:.3g} W/(m K) (network solve{target}; "
                    f"mean field {model.effective_conductivity():.3g})")
+    if s.effects.laser:
+        L = s.laser
+        click.echo(f"# scan: {len(L.tracks)} track{'s' * (len(L.tracks) > 1)}, {L.path_length * 1e3:.4g} mm with the beam on for "
+                   f"{L.on_time * 1e3:.4g} ms, {L.scan_time * 1e3:.4g} ms from the first start to the last end")
+        energy = f"# energy input: line energy P/v = {L.power / L.speed:.4g} J/m"
+        if L.pattern == "hatch":
+            energy += f", area energy density P/(v h_s) = {L.power / (L.speed * L.hatch_spacing) / 1e4:.4g} J/cm2 (Andrew number)"
+        click.echo(energy)
     click.echo("# time-step limits")
     click.echo("\n".join("# " + ln for ln in stability.table(ts).splitlines()))
     # measured on the 2-core development machine (README "What accuracy costs"): per step LAMMPS

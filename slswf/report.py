@@ -13,6 +13,7 @@ from .analysis import Case
 from .core.figures import save, subplots
 from .core.scan import BeamPath
 from .effects import REGISTRY
+from .tracks import draw_cross_section
 
 MM = 1e3
 
@@ -60,11 +61,13 @@ def draw_temperature_field(case: Case):
     frames = [min(case.frames, key=lambda f: abs(f.time - t)) for t in times]
     vmin = case.scene.bed.temperature
     vmax = max(float(f.temperature.max()) for f in frames)
-    fig, axes = subplots(2, 1, figsize=(7, 5.2))
-    path = np.asarray(case.scene.laser.path) * MM
+    b = case.scene.bed
+    fig, axes = subplots(2, 1, figsize=(7, 5.2)) if b.width < 0.6 * b.length else subplots(1, 2, figsize=(9, 4.4))
     for ax, f in zip(axes, frames):
         im = _top_view(ax, case, f.temperature, vmin, max(vmax, vmin + 1), f"t = {f.time * 1e3:.2f} ms, max {f.temperature.max() - 273.15:.0f} °C (cyan: T ≥ T_s)")
-        ax.plot(path[:, 0], path[:, 1], "w--", lw=0.6)
+        for track in case.scene.laser.tracks:
+            p = np.asarray(track) * MM
+            ax.plot(p[:, 0], p[:, 1], "w--", lw=0.6)
     fig.colorbar(im, ax=axes, label="temperature (°C)", shrink=0.8)
     return fig
 
@@ -94,7 +97,7 @@ def temperature_movie(case: Case, path: Path, fps: int = 10) -> Path | None:
             c.remove()
         _hot_contour(ax, case, hot)
         ax.set_title(f"t = {f.time * 1e3:.2f} ms, max {f.temperature.max() - 273.15:.0f} °C", fontsize=9)
-        on = beam is not None and f.time <= case.scene.laser.scan_time
+        on = beam is not None and beam.is_on(f.time)
         x, y = beam.position(f.time) * MM if on else (None, None)
         marker.set_data(([x], [y]) if on else ([], []))
 
@@ -173,7 +176,7 @@ def draw_fused_region(case: Case, ax=None):
 
 
 CASE_FIGURES = ["temperature_field.png", "temperature_vs_time.png", "melt_pool_vs_time.png", "fused_region.png"]
-FIGURES = CASE_FIGURES + ["temperature_field.gif"] + [f for e in REGISTRY.values() for f in e.figure_names]  # all a case may hold
+FIGURES = CASE_FIGURES + ["tracks_cross_section.png", "temperature_field.gif"] + [f for e in REGISTRY.values() for f in e.figure_names]  # all a case may hold
 
 
 def draw(case: Case, ts: pd.DataFrame) -> dict:
@@ -181,6 +184,8 @@ def draw(case: Case, ts: pd.DataFrame) -> dict:
     enabled effects."""
     drawn = {"temperature_field.png": draw_temperature_field(case), "temperature_vs_time.png": draw_temperature_vs_time(case, ts),
              "melt_pool_vs_time.png": draw_melt_pool_vs_time(case, ts), "fused_region.png": draw_fused_region(case)}
+    if len(case.scene.laser.tracks) > 1:
+        drawn["tracks_cross_section.png"] = draw_cross_section(case, case.tracks)
     for e in case.effects:
         drawn.update(e.draw_figures(case, ts))
     return {name: fig for name, fig in drawn.items() if fig is not None}

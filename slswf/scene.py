@@ -19,6 +19,7 @@ from pydantic import (BaseModel, BeforeValidator, ConfigDict, Field, ValidationE
 from .core.datafiles import folder
 from .core.errors import SceneError
 from .core.fields import Spec
+from .core.scan import hatch_vectors, polyline_length
 from .core.units import to_si
 from .effects import REGISTRY, Effect
 from .materials import MATERIAL, PRESETS
@@ -105,11 +106,23 @@ MAX_SCAN_TIME = 3600.0  # s: a scan of one layer lasts seconds, not hours
 Point = tuple[Annotated[float, _si("length"), Field(allow_inf_nan=False)], Annotated[float, _si("length"), Field(allow_inf_nan=False)]]
 
 
+MAX_TRACKS = 10_000  # hatch lines of one layer: a finer hatch is a unit mistake
+
+
 class LaserBase(_Model):
     power: Annotated[float, _si("power"), Field(ge=0, allow_inf_nan=False)] = 5.0
     radius: Length = 200e-6
     speed: Annotated[float, _si("speed"), Field(gt=0, allow_inf_nan=False)] = 0.5
+    # path: one polyline scanned with the beam on (seed paper eq. 11); hatch: parallel lines over
+    # hatch_region, hatch_spacing apart at hatch_angle, with the beam off for jump_time between them
+    # (a hatch does not use path: the built-in scene's path may stay in a scene that hatches)
+    pattern: Literal["path", "hatch"] = "path"
     path: list[Point] = Field(default_factory=lambda: [(2.5e-3, 0.5e-3), (0.5e-3, 0.5e-3)], min_length=2)
+    hatch_region: Optional[list[Point]] = Field(None, min_length=2, max_length=2)
+    hatch_spacing: Annotated[float | None, _si("length"), Field(gt=0, allow_inf_nan=False)] = None
+    hatch_angle: Annotated[float, Field(ge=-360, le=360, allow_inf_nan=False)] = 0.0  # degrees from the x axis
+    strategy: Literal["serpentine", "raster"] = "serpentine"
+    jump_time: Time = 0.0
 
     @field_validator("path")
     @classmethod
@@ -119,19 +132,50 @@ class LaserBase(_Model):
         return v
 
     @model_validator(mode="after")
-    def _finite_scan(self) -> "LaserBase":
+    def _scan(self) -> "LaserBase":
+        hatch_only = ("hatch_region", "hatch_spacing", "hatch_angle", "strategy", "jump_time")
+        if self.pattern == "path":
+            for k in hatch_only:  # the resolved scene of a path keeps their defaults
+                if getattr(self, k) != type(self).model_fields[k].default:
+                    raise SceneError(f"laser.{k}", 'is used only with laser.pattern = "hatch"')
+        else:
+            for k in ("hatch_region", "hatch_spacing"):
+                if getattr(self, k) is None:
+                    raise SceneError(f"laser.{k}", 'missing: required by laser.pattern = "hatch"')
+            (xa, ya), (xb, yb) = self.hatch_region
+            width = abs(xb - xa) + abs(yb - ya)
+            if width / self.hatch_spacing > MAX_TRACKS:
+                raise SceneError("laser.hatch_spacing", f"{self.hatch_spacing:g} m over a {width:g} m region makes more than "
+                                                        f"{MAX_TRACKS} hatch lines: is it in metres?")
+            if not self.tracks:
+                raise SceneError("laser.hatch_region", f"no hatch line at {self.hatch_angle:g} degrees crosses it: give it "
+                                                       "an extent across the lines")
         if not self.scan_time <= MAX_SCAN_TIME:
             raise SceneError("laser.speed", f"{self.speed:g} m/s scans the {self.path_length:g} m path in {self.scan_time:g} s, "
                                             f"more than {MAX_SCAN_TIME:g} s: is the speed in m/s?")
         return self
 
     @property
+    def tracks(self) -> list[list[tuple[float, float]]]:
+        """The polylines scanned with the beam on, in order (slswf/core/scan.py)."""
+        if self.pattern == "path":
+            return [list(self.path)]
+        return hatch_vectors(self.hatch_region, self.hatch_spacing, self.hatch_angle, self.strategy)
+
+    @property
     def path_length(self) -> float:
-        return sum(math.dist(a, b) for a, b in zip(self.path, self.path[1:]))
+        """Length scanned with the beam on (m)."""
+        return sum(polyline_length(t) for t in self.tracks)
+
+    @property
+    def on_time(self) -> float:
+        """Time the beam is on (s)."""
+        return self.path_length / self.speed
 
     @property
     def scan_time(self) -> float:
-        return self.path_length / self.speed
+        """From the start of the first track to the end of the last, jumps included (s)."""
+        return self.on_time + (len(self.tracks) - 1) * (self.jump_time if self.pattern == "hatch" else 0.0)
 
 
 class EnvironmentBase(_Model):
@@ -190,10 +234,12 @@ class SceneBase(_Model):
 
     @model_validator(mode="after")
     def _path_inside_bed(self) -> "SceneBase":
-        for i, (x, y) in enumerate(self.laser.path):
+        points = self.laser.path if self.laser.pattern == "path" else self.laser.hatch_region
+        key = "path" if self.laser.pattern == "path" else "hatch_region"
+        for i, (x, y) in enumerate(points):
             if not (0 <= x <= self.bed.length and 0 <= y <= self.bed.width):
                 raise SceneError(
-                    f"laser.path[{i}]",
+                    f"laser.{key}[{i}]",
                     f"point ({x:g}, {y:g}) m lies outside the bed top (0..{self.bed.length:g}, 0..{self.bed.width:g}) m",
                 )
         return self

@@ -20,7 +20,7 @@ LAYERS = [  # (layer, module prefixes), bottom first
     ("bed", ["slswf.bed"]),
     ("model", ["slswf.model", "slswf.stability", "slswf.deck"]),
     ("engines", ["slswf.engines"]),
-    ("analysis", ["slswf.analysis", "slswf.report", "slswf.vtk_series"]),
+    ("analysis", ["slswf.analysis", "slswf.tracks", "slswf.report", "slswf.vtk_series"]),
     ("case", ["slswf.case"]),
     ("executors", ["slswf.sweeps", "slswf.sweep_report", "slswf.converge", "slswf.compare", "slswf.hpc"]),
     ("api", ["slswf.api"]),

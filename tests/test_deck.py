@@ -42,8 +42,10 @@ def deck_for(s):
 
 @pytest.mark.parametrize("example", sorted(p.name for p in EXAMPLES.glob("*.toml")))
 def test_golden_deck(example):
-    s = scene_mod.load(EXAMPLES / example, ["bed.length=0.6e-3", "bed.width=0.4e-3", "bed.thickness=0.2e-3",
-                                            "laser.path=[[0.5e-3, 0.2e-3], [0.1e-3, 0.2e-3]]"])
+    scan: tuple[str, ...] = ("laser.path=[[0.5e-3, 0.2e-3], [0.1e-3, 0.2e-3]]",)
+    if 'pattern = "hatch"' in (EXAMPLES / example).read_text():
+        scan = "laser.hatch_region=[[0.1e-3, 0.1e-3], [0.5e-3, 0.3e-3]]", "laser.hatch_spacing=0.1e-3"
+    s = scene_mod.load(EXAMPLES / example, ["bed.length=0.6e-3", "bed.width=0.4e-3", "bed.thickness=0.2e-3", *scan])
     text = deck_for(s)
     golden = GOLDEN / (example.replace(".toml", ".lmp"))
     if os.environ.get("SLSWF_UPDATE_GOLDEN"):

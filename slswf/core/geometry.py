@@ -5,6 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 
 @dataclass(frozen=True)
@@ -150,3 +151,15 @@ def disc_union_mask(grid: Grid, xyz: np.ndarray, r: np.ndarray) -> np.ndarray:
         for _, ix, iy, _ in _stamp(grid, xyz, r):
             mask[ix * grid.ny + iy] = True
     return mask.reshape(grid.nx, grid.ny)
+
+
+def touching_pairs(xyz: np.ndarray, r: np.ndarray, tol: float = 1e-9) -> np.ndarray:
+    """Pairs (i, j), i < j, of spheres that touch or overlap: centre distance at most
+    (r_i + r_j)(1 + tol) (the tolerance takes the rounding of positions read back from files)."""
+    if len(r) < 2:
+        return np.zeros((0, 2), dtype=np.int64)
+    pairs = cKDTree(xyz).query_pairs(2 * float(r.max()) * (1 + tol), output_type="ndarray")
+    if len(pairs):
+        d = np.linalg.norm(xyz[pairs[:, 0]] - xyz[pairs[:, 1]], axis=1)
+        pairs = pairs[d <= (r[pairs[:, 0]] + r[pairs[:, 1]]) * (1 + tol)]
+    return pairs

@@ -142,14 +142,18 @@ class LaserSource:
         reaches the plate, through gaps or, volumetric, through the particles) and `reflected`. A
         step the beam is on for only part of counts only that part (exact in energy)."""
         self.transmitted = self.reflected = self.outside = 0.0
-        on, t = self.path.on_part(t0, t1, t_mid)
-        if on == 0.0 or self.power == 0.0:
-            return np.zeros(self.n)
-        box, q = self.window(t)
-        if on != 1.0:
-            q = q * on
-        absorbed, self.transmitted, self.reflected = self.exposure.split(*box, q)
-        self.outside = max(self.power * on - float(q.sum()), 0.0)  # the part of the beam beyond the bed's edges
+        absorbed = np.zeros(self.n)
+        if self.power == 0.0:
+            return absorbed
+        for on, t in self.path.pieces(t0, t1, t_mid):  # one piece, but for a step across a short jump
+            box, q = self.window(t)
+            if on != 1.0:
+                q = q * on
+            part, transmitted, reflected = self.exposure.split(*box, q)
+            absorbed += part
+            self.transmitted += transmitted
+            self.reflected += reflected
+            self.outside += max(self.power * on - float(q.sum()), 0.0)  # the part of the beam beyond the bed's edges
         return absorbed
 
 
@@ -227,7 +231,13 @@ class Laser(Effect):
 
     def fragment(self, model) -> str:
         L = model.scene.laser
-        path = "[" + ", ".join(f"({x:g}, {y:g})" for x, y in L.path) + "]"
+        if L.pattern == "path":
+            path = "along [" + ", ".join(f"({x:g}, {y:g})" for x, y in L.path) + "] m"
+        else:
+            (xa, ya), (xb, yb) = L.hatch_region
+            n = len(L.tracks)
+            path = (f"along a {L.strategy} hatch of {n} line{'s' * (n > 1)} over\n# [({xa:g}, {ya:g}), ({xb:g}, {yb:g})] m, "
+                    f"{L.hatch_spacing:g} m apart at {L.hatch_angle:g} degrees, beam off for {L.jump_time:g} s between lines,")
         A, h = model.scene.material.absorptivity, model.grid.h
         if L.absorption == "volumetric":
             how = (f"# Vertical rays on a {h:.3g} m grid go through every sphere on their line: {A:g} of the flux enters at the\n"
@@ -248,7 +258,7 @@ class Laser(Effect):
         return self.scene_limits(model.scene)
 
     def max_energy(self, scene) -> float:
-        return scene.material.absorptivity * scene.laser.power * scene.laser.scan_time
+        return scene.material.absorptivity * scene.laser.power * scene.laser.on_time
 
     def active_time(self, scene) -> float:
         return scene.laser.scan_time
@@ -263,11 +273,11 @@ class Laser(Effect):
         area = np.pi * model.bed.radius**2 if s.laser.absorption == "volumetric" else model.exposed_area
         a_over_c = float(np.max(area / model.min_capacity))
         per_pass = s.material.absorptivity * s.laser.power * a_over_c * math.sqrt(2 / math.pi) / (s.laser.radius * s.laser.speed)
-        return per_pass * (len(s.laser.path) - 1)
+        return per_pass * sum(len(t) - 1 for t in s.laser.tracks)  # one pass per straight segment
 
     def summary(self, case) -> dict:
         s = case.scene
-        out = {"laser_incident_J": s.laser.power * min(s.laser.scan_time, case.simulated_time)}
+        out = {"laser_incident_J": s.laser.power * BeamPath(s.laser).on_until(case.simulated_time)}
         profile = absorption_profile(case)
         if profile is not None:
             out["laser_penetration_depth_m"] = profile[2]

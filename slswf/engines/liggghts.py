@@ -226,6 +226,9 @@ class LiggghtsEngine:
     @classmethod
     def refuse_scene(cls, scene) -> None:
         surface_absorption_only(cls.name, scene)
+        if scene.laser.pattern != "path":  # its beam is one polyline of LIGGGHTS variables
+            raise SceneError("laser.pattern", f'the {cls.name} engine scans one path (laser.pattern = "path"): use --engine '
+                                              "lammps or reference for a hatch")
         for k in ("vtk", "movie"):  # both are drawn from dump.lammpstrj, which LIGGGHTS does not write
             if getattr(scene.output, k):
                 raise SceneError(f"output.{k}", f"the {cls.name} engine writes its own dump (dump.liggghts, for OVITO), "

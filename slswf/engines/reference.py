@@ -135,14 +135,17 @@ class ReferenceEngine:
         s = self.model.scene
         n = self.model.bed.n
         self.transmitted_rate = self.reflected_rate = self.outside_rate = 0.0
-        on, t = self.path.on_part(t0, t1, t_mid)
-        if on == 0.0 or s.laser.power == 0.0:
+        parts = self.path.pieces(t0, t1, t_mid)
+        if not parts or s.laser.power == 0.0:
             return np.zeros(n)
-        bx, by = self.path.position(t)
         w2 = s.laser.radius**2
         h = self.model.grid.h
-        flux = 2.0 * s.laser.power / (math.pi * w2) * np.outer(np.exp(-2.0 * (self.xc - bx) ** 2 / w2), np.exp(-2.0 * (self.yc - by) ** 2 / w2))
-        per_pixel = flux * h * h * on
+        per_pixel = 0.0
+        for on, t in parts:  # one, but for a step across a jump shorter than the step
+            bx, by = self.path.position(t)
+            flux = 2.0 * s.laser.power / (math.pi * w2) * np.outer(np.exp(-2.0 * (self.xc - bx) ** 2 / w2), np.exp(-2.0 * (self.yc - by) ** 2 / w2))
+            per_pixel = per_pixel + flux * h * h * on
+        on = sum(f for f, _ in parts)
         self.transmitted_rate = float(per_pixel[~self.lit].sum())
         self.reflected_rate = (1.0 - s.material.absorptivity) * float(per_pixel[self.lit].sum())  # what the particles do not take in
         self.outside_rate = max(s.laser.power * on - float(per_pixel.sum()), 0.0)  # beyond the bed's edges

@@ -1,0 +1,147 @@
+"""Per track of a scan: what each hatch line fused, how wide, and whether it joined the one before
+(tracks.csv, the summary's fused.tracks, fused.track_overlap_fraction, fused.tracks_joined).
+
+A fused particle belongs to the track that fused it: of the tracks started by the time it was
+first at the fusion temperature, the one whose line passes nearest to it (the latest started is
+not always it: a particle under a line can reach that temperature by conduction after the beam
+has gone on to the next line). The tracks' fused bands partition the fused particles. Across a track (perpendicular to its first segment),
+its band's outer half-width w_k is taken on the side away from the track before it (track 1: away
+from track 2), where no earlier track fused anything: the half of the track that shows its own
+extent. The track's fused width is 2 w_k (a melt zone symmetric about the line), and the width it
+shares with the previous track, d apart, is w_(k-1) + w_k - d when positive: overlap_fraction =
+that over 2 w_k. The side facing the previous track, preheated by it, fuses somewhat wider than
+this symmetric estimate, so the overlap is a lower bound. joined_previous: a particle of the band
+touches one of the previous track's band (the fused region is one body across the two lines)."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pandas as pd
+from matplotlib.collections import EllipseCollection
+
+from .core.figures import subplots
+from .core.geometry import touching_pairs
+from .core.scan import BeamPath
+
+TRACK_COLUMNS = ["layer", "track", "t_on_s", "t_off_s", "x0_m", "y0_m", "x1_m", "y1_m", "peak_temperature_K", "fused_particles",
+                 "width_m", "overlap_fraction", "joined_previous"]
+
+
+def _frame(p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Unit vectors along and across a track's first segment."""
+    u = (p[1] - p[0]) / np.linalg.norm(p[1] - p[0])
+    return u, np.array([-u[1], u[0]])
+
+
+def distance_to(track: np.ndarray, xy: np.ndarray) -> np.ndarray:
+    """Distance in the top plane from each point to a polyline."""
+    best = np.full(len(xy), np.inf)
+    for a, b in zip(track[:-1], track[1:]):
+        d = b - a
+        s = np.clip(((xy - a) @ d) / float(d @ d), 0.0, 1.0)
+        best = np.minimum(best, np.hypot(*(xy - a - s[:, None] * d).T))
+    return best
+
+
+def track_of(case) -> tuple[BeamPath, np.ndarray]:
+    """The scan and the track that fused each particle (index from 0; -1: never fused): of the
+    tracks started by the time it was first at the fusion temperature, the one whose line passes
+    nearest to it (a particle below a line may reach that temperature through conduction after the
+    beam has moved on to the next line)."""
+    beam = BeamPath(case.scene.laser)
+    t_fused = case.particles["time_fused_s"].to_numpy()
+    fused = ~np.isnan(t_fused)
+    latest = np.clip(beam.track_at(t_fused[fused]), 0, len(beam.tracks) - 1)
+    xy = case.xyz[fused, :2]
+    dist = np.stack([distance_to(t, xy) for t in beam.tracks], axis=1)
+    dist[np.arange(len(beam.tracks))[None, :] > latest[:, None]] = np.inf  # not started yet
+    k = np.full(len(t_fused), -1)
+    k[fused] = np.argmin(dist, axis=1) if len(xy) else []
+    return beam, k
+
+
+def track_table(case) -> pd.DataFrame:
+    """tracks.csv: one row per track of the scan (layer 1: one layer per run)."""
+    beam, k = track_of(case)
+    xyz, r = case.xyz, case.radius
+    peak = case.particles["peak_temperature_K"].to_numpy()
+    t_peak = case.particles["time_of_peak_s"].to_numpy()
+    peak_track = np.clip(beam.track_at(t_peak), 0, len(beam.tracks) - 1)
+    n = len(beam.tracks)
+    u, nrm = _frame(beam.tracks[0])
+    across = xyz[:, :2] @ nrm
+    centre = np.array([float(t[0] @ nrm) for t in beam.tracks])  # each line's offset across (straight, parallel tracks)
+    half = np.full(n, math.nan)
+    for j in range(n):
+        band = k == j
+        if not band.any():
+            continue
+        if n == 1:
+            half[j] = 0.5 * float((across[band] + r[band]).max() - (across[band] - r[band]).min())
+            continue
+        other = centre[j - 1] if j else centre[1]
+        away = 1.0 if centre[j] >= other else -1.0
+        side = (across[band] - centre[j]) * away
+        outer = side >= 0
+        half[j] = float((side[outer] + r[band][outer]).max()) if outer.any() else 0.0
+    pairs = touching_pairs(xyz[k >= 0], r[k >= 0])
+    kk = k[k >= 0]
+    linked = {(min(a, b), max(a, b)) for a, b in zip(kk[pairs[:, 0]], kk[pairs[:, 1]]) if a != b} if len(pairs) else set()
+    rows = []
+    for j, p in enumerate(beam.tracks):
+        in_band = peak_track == j
+        overlap = math.nan
+        if j and not math.isnan(half[j]) and not math.isnan(half[j - 1]) and half[j] > 0:
+            overlap = max(0.0, half[j - 1] + half[j] - abs(centre[j] - centre[j - 1])) / (2 * half[j])
+        rows.append({
+            "layer": 1, "track": j + 1, "t_on_s": float(beam.t_on[j]), "t_off_s": float(beam.t_off[j]),
+            "x0_m": float(p[0, 0]), "y0_m": float(p[0, 1]), "x1_m": float(p[-1, 0]), "y1_m": float(p[-1, 1]),
+            "peak_temperature_K": float(peak[in_band].max()) if in_band.any() else math.nan,
+            "fused_particles": int((k == j).sum()), "width_m": 0.0 if math.isnan(half[j]) else 2 * half[j],
+            "overlap_fraction": overlap, "joined_previous": bool(j and (j - 1, j) in linked) if j else False,
+        })
+    return pd.DataFrame(rows, columns=TRACK_COLUMNS)
+
+
+def summary(table: pd.DataFrame) -> dict:
+    """The summary's per-scan figures: tracks, their mean overlap with the one before (null for a
+    single track, or where a track fused nothing) and whether each joined the one before."""
+    later = table.iloc[1:]
+    ov = later["overlap_fraction"].to_numpy(float)
+    return {"tracks": int(len(table)),
+            "track_overlap_fraction": float(np.mean(ov)) if len(ov) and not np.isnan(ov).any() else None,
+            "tracks_joined": bool(later["joined_previous"].all()) if len(later) else None}
+
+
+def draw_cross_section(case, table: pd.DataFrame):
+    """figures/tracks_cross_section.png: the fused particles seen along the tracks, coloured by the
+    track that fused them, the lines' positions and their fused widths marked (several tracks only)."""
+    if len(table) < 2:
+        return None
+    beam, k = track_of(case)
+    _, nrm = _frame(beam.tracks[0])
+    xyz, r = case.xyz, case.radius
+    across, z = xyz[:, :2] @ nrm * 1e3, xyz[:, 2] * 1e3
+    fig, ax = subplots(figsize=(7, 3.2))
+    cold = k < 0
+    ax.add_collection(EllipseCollection(2 * r[cold] * 1e3, 2 * r[cold] * 1e3, 0, units="xy", offsets=np.c_[across[cold], z[cold]],
+                                        offset_transform=ax.transData, facecolors="0.85", edgecolors="none"))
+    colours = [f"C{j % 10}" for j in k[~cold]]
+    ax.add_collection(EllipseCollection(2 * r[~cold] * 1e3, 2 * r[~cold] * 1e3, 0, units="xy",
+                                        offsets=np.c_[across[~cold], z[~cold]], offset_transform=ax.transData,
+                                        facecolors=colours, edgecolors="k", linewidths=0.2))
+    top = float((z + r * 1e3).max())
+    for j, row in table.iterrows():
+        c = float(np.array([row.x0_m, row.y0_m]) @ nrm) * 1e3
+        ax.axvline(c, color=f"C{j % 10}", ls="--", lw=0.6)
+        if row.width_m > 0:
+            ax.plot([c - row.width_m * 5e2, c + row.width_m * 5e2], [top * 1.04] * 2, color=f"C{j % 10}", lw=2)
+    ax.autoscale_view()
+    ax.set_aspect("equal")
+    joined = int(table["joined_previous"].iloc[1:].sum())
+    ax.set_title(f"fused particles by track, seen along the tracks (grey: not fused); bars: fused widths; "
+                 f"{joined} of {len(table) - 1} tracks joined to the one before", fontsize=8)
+    ax.set_xlabel("across the tracks (mm)")
+    ax.set_ylabel("z (mm)")
+    return fig
