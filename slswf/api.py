@@ -257,7 +257,8 @@ class Case:
 
 class SweepPlots:
     """A sweep's comparison figures as matplotlib Figures: max_temperature_vs_time(),
-    melt_pool_vs_time(), fused_regions(), power_speed_map() (more than one grid point)."""
+    melt_pool_vs_time(), fused_regions(), power_speed_map() (more than one grid point),
+    track_overlap_vs_energy_density() (hatched scans)."""
 
     def __init__(self, sweep: Sweep):
         self._sweep = sweep
@@ -279,6 +280,10 @@ class SweepPlots:
 
     def power_speed_map(self) -> Figure:
         return self._draw("power_speed_map.png")
+
+    def track_overlap_vs_energy_density(self) -> Figure:
+        """A sweep of hatched scans: the track overlap against the area energy density."""
+        return self._draw("track_overlap_vs_energy_density.png")
 
 
 class Sweep:

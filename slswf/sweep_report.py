@@ -84,4 +84,30 @@ def draw(out: Path, table: pd.DataFrame) -> dict:
             ax.set(xlabel="laser power (W)", ylabel="scan speed (m/s)", title=label)
             fig.colorbar(im, ax=ax)
         drawn["power_speed_map.png"] = fig
+    if "track_overlap_fraction" in ok and len(ok):
+        drawn["track_overlap_vs_energy_density.png"] = draw_process_window(ok)
     return drawn
+
+
+def draw_process_window(ok: pd.DataFrame):
+    """The hatch's process window: the fused width adjacent tracks share against the area energy
+    density P/(v h_s), filled where every track joined the one before, open where some did not,
+    ringed red where particles passed the degradation temperature."""
+    fig, ax = subplots(figsize=(6.5, 4))
+    e = ok["area_energy_density_J_m2"].to_numpy(float) / 1e4
+    ov = ok["track_overlap_fraction"].to_numpy(float)
+    joined = ok["tracks_joined"].astype(str).str.lower().eq("true").to_numpy()
+    ax.scatter(e[joined], ov[joined], s=45, c="C0", label="every track joined the one before")
+    ax.scatter(e[~joined], np.nan_to_num(ov[~joined]), s=45, facecolors="none", edgecolors="C1", lw=1.5, label="a track did not join")
+    bad = (ok["degraded_particles"].fillna(0).to_numpy(float) > 0)
+    if bad.any():
+        ax.scatter(e[bad], np.nan_to_num(ov[bad]), s=140, facecolors="none", edgecolors="red", lw=1.2, label="degrades (above T_deg)")
+    for k, ((_, r), x, y) in enumerate(zip(ok.iterrows(), e, np.nan_to_num(ov))):
+        h = r.get("laser.hatch_spacing")
+        text = f"{r['power_W']:g} W, {r['speed_m_s']:g} m/s" + (f", h {h * 1e6:.0f} um" if h is not None and h == h else "")
+        ax.annotate(text, (x, y), textcoords="offset points", xytext=(4, 4 + 9 * (k % 3)), fontsize=6)  # staggered: points share y = 0
+    ax.axhline(0.0, color="grey", lw=0.6)
+    ax.set(xlabel="area energy density P/(v h_s) (J/cm²)", ylabel="fused width shared with the previous track (fraction)",
+           title="hatch process window: track overlap against energy density")
+    ax.legend(fontsize=7)
+    return fig

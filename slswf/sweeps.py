@@ -33,6 +33,9 @@ SWEEP_COLUMNS = ["power_W", "speed_m_s", "status", "peak_temperature_K", "peak_t
 EXTRA_COLUMNS = ["fused_length_m", "fused_taken_at_s", "time_of_peak_s", "laser_absorbed_J", "particles", "timestep_s",
                  "degraded_particles", "error"]
 
+# a sweep with hatched scans: the tracks' overlap and joining, and the area energy density P/(v h_s)
+HATCH_COLUMNS = ["fused_tracks", "track_overlap_fraction", "tracks_joined", "area_energy_density_J_m2"]
+
 
 @dataclass(frozen=True)
 class Point:
@@ -237,6 +240,10 @@ def row(folder: Path, scene: scene_mod.Scene, point: Point) -> dict:
         "particles": s.get("particles"), "timestep_s": s.get("timestep_s"), "degraded_particles": s.get("degraded_particles"),
         "error": s.get("error"),
     }
+    if scene.laser.pattern == "hatch":
+        r.update({"fused_tracks": fused.get("tracks"), "track_overlap_fraction": fused.get("track_overlap_fraction"),
+                  "tracks_joined": fused.get("tracks_joined"),
+                  "area_energy_density_J_m2": scene.laser.power / (scene.laser.speed * scene.laser.hatch_spacing)})
     for col, path in effect_columns(scenes_of_sweep=[scene]).items():
         value = s
         for key in path:
@@ -257,6 +264,7 @@ def effect_columns(scenes_of_sweep: list[scene_mod.Scene]) -> dict[str, tuple[st
 def collect(out: Path, points: list[Point], scenes: list[scene_mod.Scene]) -> pd.DataFrame:
     rows = [row(out / p.folder_name, s, p) for p, s in zip(points, scenes)]
     grid_cols = [k for k, _ in points[0].values if k not in ("laser.power", "laser.speed")] if points else []
-    table = pd.DataFrame(rows, columns=SWEEP_COLUMNS + grid_cols + EXTRA_COLUMNS[:-1] + list(effect_columns(scenes)) + ["error"])
+    scan = HATCH_COLUMNS if any(s.laser.pattern == "hatch" for s in scenes) else []
+    table = pd.DataFrame(rows, columns=SWEEP_COLUMNS + grid_cols + EXTRA_COLUMNS[:-1] + scan + list(effect_columns(scenes)) + ["error"])
     atomic_write(out / "sweep.csv", table.to_csv(index=False, float_format="%.8g"))
     return table

@@ -205,3 +205,22 @@ def test_close_tracks_overlap_and_join_far_ones_do_not(tmp_path):
     shared = t.width_m.iloc[0] / 2 + t.width_m.iloc[1] / 2 - 0.15e-3
     assert t.overlap_fraction.iloc[1] == pytest.approx(shared / t.width_m.iloc[1], rel=1e-9)
     assert (tmp_path / "h0.00015" / "figures" / "tracks_cross_section.png").is_file()
+
+
+def test_a_hatch_spacing_sweep_maps_the_process_window(tmp_path):
+    """sweep --grid laser.hatch_spacing=...: sweep.csv gains the tracks' overlap, whether they joined
+    and the area energy density P/(v h_s); the sweep draws the process-window figure."""
+    import slswf
+
+    scene = slswf.load_scene(overrides={"bed": TRACKS_BED, "effects": effects("laser", "conduction"), "numerics": TRACK_NUMERICS,
+                                        "laser": {**TRACK_LASER, "pattern": "hatch", "hatch_region": [[0.4e-3, 0.3e-3], [1.2e-3, 0.75e-3]],
+                                                  "hatch_spacing": 0.15e-3}, "output": {"figures": False}})
+    sw = slswf.sweep(scene, power=[2.0], speed=[0.5], grid={"laser.hatch_spacing": [0.15e-3, 0.45e-3]}, out=tmp_path / "sw")
+    t = sw.table
+    assert list(t["status"]) == ["ok", "ok"]
+    assert list(t["fused_tracks"]) == [4, 2]
+    np.testing.assert_allclose(t["area_energy_density_J_m2"], [2.0 / (0.5 * 0.15e-3), 2.0 / (0.5 * 0.45e-3)], rtol=1e-6)
+    assert list(t["tracks_joined"]) == [True, False]
+    assert t["track_overlap_fraction"].iloc[0] > t["track_overlap_fraction"].iloc[1] == 0.0
+    assert (tmp_path / "sw" / "figures" / "track_overlap_vs_energy_density.png").is_file()
+    assert sw.plot.track_overlap_vs_energy_density().axes
