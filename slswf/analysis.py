@@ -136,9 +136,11 @@ class Case:
         return self.particles["peak_temperature_K"].to_numpy() >= self.t_fuse
 
     def add_effect_columns(self) -> None:
-        """Append the track that fused each particle (fused_by_track, from 1; 0: not fused) and the
-        enabled effects' per-particle columns to particles.csv."""
-        extra: dict[str, np.ndarray] = {"fused_by_track": track_of(self)[1] + 1}
+        """Append the layer and track that fused each particle (fused_by_layer, fused_by_track, from
+        1; 0: not fused) and the enabled effects' per-particle columns to particles.csv."""
+        beam, k = track_of(self)
+        n = len(beam.tracks)
+        extra: dict[str, np.ndarray] = {"fused_by_layer": np.where(k >= 0, k // n + 1, 0), "fused_by_track": np.where(k >= 0, k % n + 1, 0)}
         for e in self.effects:
             extra.update(e.particle_columns(self))
         if extra:

@@ -76,7 +76,7 @@ def run(scene: SceneLike = None, out: str | Path | None = None, *, overrides: Ov
     its folder is written; running it again into the same folder continues from its checkpoint."""
     s = load_scene(scene, overrides)
     folder = Path(out) if out is not None else Path("runs") / s.name
-    prepared = case_mod.prepare(s, progress=progress, engine=engine)
+    prepared = case_mod.prepare(s, progress=progress, engine=engine) if s.layers.count == 1 else None  # a build prepares each layer
     summary = case_mod.run(s, folder, progress=progress, prepared=prepared, engine=engine)
     if summary.get("status") == "worker":  # an MPI rank other than 0: rank 0 holds the result
         return Case(folder, _summary=summary)

@@ -95,9 +95,10 @@ def check_size(scene: Scene) -> None:
                                               "enlarge the particles, shrink the bed or raise the limit")
 
 
-def sample_radii(scene: Scene, rng: np.random.Generator) -> np.ndarray:
+def sample_radii(scene: Scene, rng: np.random.Generator, thickness: float | None = None) -> np.ndarray:
+    """Radii of the bed's distribution that fill 0.58 of the bed (or of a layer `thickness` thick)."""
     b = scene.bed
-    target = 0.58 * b.length * b.width * b.thickness  # solid volume of a random poured packing
+    target = 0.58 * b.length * b.width * (b.thickness if thickness is None else thickness)  # solid volume of a random poured packing
     out: list[np.ndarray] = []
     vol = 0.0
     while vol < target:
@@ -134,13 +135,16 @@ def data_box(length: float, width: float, xyz: np.ndarray, radius: np.ndarray) -
 
 
 def write_data(path: Path, xyz: np.ndarray, radius: np.ndarray, density: float, box: tuple[float, float, float],
-               style: str = "sphere") -> None:
-    """A LAMMPS (or LIGGGHTS) data file of the bed in the given atom style."""
+               style: str = "sphere", types: np.ndarray | None = None, x_range: tuple[float, float] | None = None) -> None:
+    """A LAMMPS (or LIGGGHTS) data file of the bed in the given atom style (atom type 1, or
+    `types`; the box from x = 0 to box[0], or over `x_range`)."""
     note, atoms, extra, molecule = _DATA_STYLES[style]
-    lines = [f"slswf bed ({note})", "", f"{len(radius)} atoms", "1 atom types", *extra, "",
-             f"0.0 {fmt(box[0])} xlo xhi", f"0.0 {fmt(box[1])} ylo yhi", f"0.0 {fmt(box[2])} zlo zhi", "", atoms, ""]
-    lines += [f"{i + 1} {f'{i + 1} ' if molecule else ''}1 {2 * r:.17g} {density:.17g} {x:.17g} {y:.17g} {z:.17g}"
-              for i, (r, (x, y, z)) in enumerate(zip(radius, xyz))]
+    kinds = np.ones(len(radius), dtype=int) if types is None else np.asarray(types, dtype=int)
+    x0, x1 = x_range or (0.0, box[0])
+    lines = [f"slswf bed ({note})", "", f"{len(radius)} atoms", f"{int(kinds.max())} atom types", *extra, "",
+             f"{fmt(x0)} {fmt(x1)} xlo xhi", f"0.0 {fmt(box[1])} ylo yhi", f"0.0 {fmt(box[2])} zlo zhi", "", atoms, ""]
+    lines += [f"{i + 1} {f'{i + 1} ' if molecule else ''}{t} {2 * r:.17g} {density:.17g} {x:.17g} {y:.17g} {z:.17g}"
+              for i, (r, (x, y, z), t) in enumerate(zip(radius, xyz, kinds))]
     atomic_write(path, "\n".join(lines) + "\n")
 
 

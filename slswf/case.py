@@ -11,16 +11,16 @@ import numpy as np
 
 from . import __version__
 from . import bed as bed_mod
-from . import tracks, vtk_series
+from . import layered, tracks, vtk_series
 from .analysis import Case
-from .casefolder import SUMMARY, atomic_write, claim, exclusive, failed_summary, read_summary, remove_ours, write_json
+from .casefolder import SUMMARY, atomic_write, merge_summary, claim, exclusive, failed_summary, read_summary, remove_ours, write_json
 from .core.paths import check_path
 from .core.errors import Interrupted, RunError, SceneError
 from .effects import LOSSES, REGISTRY, SOURCES
 from .core.units import kelvin_to_celsius
 from .deck import run_deck
 from .engines import (CHECKPOINT_FOLDER, Engine, build_bed, engine_class, load_checkpoint, refuse_unsupported,
-                      remove_checkpoint, run_engine, run_key, stop_signals)
+                      remove_checkpoint, run_engine, run_key, stop_signals, world_size)
 from .model import Model
 from .report import FIGURES, case_figures
 from .scene import Scene
@@ -56,7 +56,16 @@ def run(scene: Scene, out: Path, bed: bed_mod.BedData | None = None, progress: b
         prepared: tuple[Model, Timestep] | None = None, engine: str = "lammps") -> dict:
     """Run a case into `out` and return its summary. Bad input raises SceneError before `out` exists
     or is touched; a failed run leaves a summary with status "failed". Under MPI every rank calls
-    this; rank 0 alone writes files."""
+    this; rank 0 alone writes files. A build of several layers (layers.count > 1) runs one case
+    per layer (slswf/layered.py)."""
+    if scene.layers.count > 1:
+        if prepared is not None:
+            raise SceneError("layers.count", "a build of several layers prepares each layer itself")
+        if world_size() > 1:
+            raise SceneError("layers.count", "a build of several layers runs on one MPI rank")
+        check_scene(scene)
+        refuse_unsupported(engine_class(engine), scene)
+        return layered.run(scene, out, run_case=run, prepare=prepare, bed=bed, progress=progress, engine=engine)
     model, ts = prepared or prepare(scene, bed, progress, engine=engine)
     engine_cls = engine_class(engine)
     refuse_unsupported(engine_cls, scene)
@@ -181,7 +190,7 @@ def summarise(out: Path, info: dict, model: Model, ts: Timestep, engine: str = "
                                        f"material.powder_conductivity says {target:.3g}: leave contact_radius_ratio out to "
                                        "solve for it on this bed")
     for e in model.effects:
-        _merge(summary, e.summary(case))
+        merge_summary(summary, e.summary(case))
     t_figures = time.perf_counter()
     summary["figures"] = [str(p.relative_to(out)) for p in case_figures(case, series)]
     if scene.output.vtk:
@@ -214,14 +223,3 @@ def check_energy(energy: dict, scene: Scene, ts: Timestep, engine: str, model: M
         if e.ledger_term in SOURCES and energy[e.ledger_term] > e.max_energy(scene) * (1 + 1e-6) + 1e-300:
             raise RunError(f"{e.ledger_term} is {energy[e.ledger_term]:.6g} J, more than the effect {e.name!r} can deliver "
                            f"({e.max_energy(scene):.6g} J): its exposure is not resolved")
-
-
-def _merge(into: dict, extra: dict) -> None:
-    """Add an effect's summary fields; nested tables (e.g. energy) are extended, never replaced."""
-    for k, v in extra.items():
-        if isinstance(v, dict) and isinstance(into.get(k), dict):
-            _merge(into[k], v)
-        elif k in into:
-            raise ValueError(f"an effect's summary field {k!r} would replace an existing one")
-        else:
-            into[k] = v

@@ -133,3 +133,14 @@ def failed_summary(error: str, **fields: Any) -> dict:
     }
     base.update(fields)
     return base
+
+
+def merge_summary(into: dict, extra: dict) -> None:
+    """Add an effect's summary fields; nested tables (e.g. energy) are extended, never replaced."""
+    for k, v in extra.items():
+        if isinstance(v, dict) and isinstance(into.get(k), dict):
+            merge_summary(into[k], v)
+        elif k in into:
+            raise ValueError(f"an effect's summary field {k!r} would replace an existing one")
+        else:
+            into[k] = v

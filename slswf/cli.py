@@ -100,6 +100,9 @@ def run(scene, out, overrides, engine, quiet):
         f"  fused ({what}) {f['particles']} particles, {f['area_m2'] * 1e6:.3f} mm2 (width {f['width_m'] * 1e3:.3f} mm, depth {f['depth_m'] * 1e3:.3f} mm) at {f['taken_at_s'] * 1e3:.1f} ms, {bead}\n"
         f"  energy: absorbed {e['laser_absorbed_J'] * 1e3:.3f} mJ, balance error {e['balance_error']:.1e}"
     )
+    if "layers" in summary:
+        click.echo(f"  layers {len(summary['layers'])}: fused per powder layer {f['layers']}, of which touching fused "
+                   f"particles of the layer below {f['interlayer_bonded']}; every track joined the one before: {f['tracks_joined']}")
     resumed = result.run_info.get("resumed_from_step")
     if resumed:
         click.echo(f"  continued from the checkpoint at step {resumed} of {summary['steps']}")
@@ -326,6 +329,11 @@ def check(scene, overrides):
         if L.pattern == "hatch":
             energy += f", area energy density P/(v h_s) = {L.power / (L.speed * L.hatch_spacing) / 1e4:.4g} J/cm2 (Andrew number)"
         click.echo(energy)
+    if s.layers.count > 1:
+        y = s.layers
+        click.echo(f"# layers: {y.count}, each {y.thickness * 1e6:.4g} um (the blade's edge that far above the layer below), "
+                   f"spread at {y.recoater_speed:g} m/s, {y.interlayer_time:g} s of cooling between a layer's scan and the next; "
+                   f"each layer is a case of its own (its limits below are the first layer's)")
     click.echo("# time-step limits")
     click.echo("\n".join("# " + ln for ln in stability.table(ts).splitlines()))
     # measured on the 2-core development machine (README "What accuracy costs"): per step LAMMPS

@@ -214,6 +214,21 @@ class NumericsBase(_Model):
     checkpoint_interval: Optional[Time] = None
 
 
+class LayersBase(_Model):
+    """A build of several layers: after each layer's scan and `interlayer_time` of cooling, a blade
+    spreads a new layer of powder `thickness` thick over it (the platform drops by `thickness`; the
+    blade's lower edge passes that far above the previous layer's mean surface), and the new layer
+    is scanned with the same scan. One layer (count = 1) is the single-layer case of before."""
+
+    count: Annotated[int, Field(ge=1, le=50)] = 1
+    thickness: Length = 150e-6
+    interlayer_time: Time = 0.01  # s of cooling between a layer's scan and the next (machines: 5-15 s)
+    recoat: Literal["blade"] = "blade"
+    # m/s; machines spread at 0.05-0.3 m/s. Without cohesion or gas drag, a faster blade throws the
+    # cohesionless model powder up (a particle hit at v rises about v^2/(2 g))
+    recoater_speed: Annotated[float, _si("speed"), Field(gt=0, le=10, allow_inf_nan=False)] = 0.05
+
+
 class OutputBase(_Model):
     dumps: bool = True  # LAMMPS dump every output interval (OVITO reads it)
     vtk: bool = False  # the dump frames also as a VTK series, vtk/particles.pvd (ParaView)
@@ -242,6 +257,19 @@ class SceneBase(_Model):
                     f"laser.{key}[{i}]",
                     f"point ({x:g}, {y:g}) m lies outside the bed top (0..{self.bed.length:g}, 0..{self.bed.width:g}) m",
                 )
+        return self
+
+    @model_validator(mode="after")
+    def _layers(self) -> "SceneBase":
+        if self.layers.count == 1:
+            return self
+        for k in ("mechanics", "sintering"):  # each layer is heated on a frozen bed; bonds are not carried
+            if getattr(self.effects, k):
+                raise SceneError(f"effects.{k}", f"is not available with layers.count > 1 (layers are heated on frozen beds): "
+                                                 f"set effects.{k} = false or layers.count = 1")
+        if self.layers.thickness < 2 * self.bed.r_max:
+            raise SceneError("layers.thickness", f"{self.layers.thickness:g} m is less than the largest particle's diameter "
+                                                 f"{2 * self.bed.r_max:g} m: no particle passes under the blade")
         return self
 
     @property
@@ -280,7 +308,7 @@ def _table(name: str, base: type[_Model], specs: dict[str, Spec]) -> type[_Model
 def _assemble() -> tuple[type[SceneBase], dict[str, dict[str, Spec]]]:
     contributed = {t: {k: s for k, (s, _) in f.items()} for t, f in _effect_fields().items()}
     core = {"material": MaterialBase, "bed": BedBase, "laser": LaserBase, "environment": EnvironmentBase,
-            "numerics": NumericsBase, "output": OutputBase}
+            "numerics": NumericsBase, "layers": LayersBase, "output": OutputBase}
     unknown = set(contributed) - set(core)
     if unknown:
         raise TypeError(f"effects declare fields of unknown tables {sorted(unknown)}; a table of its own goes in Effect.tables")
@@ -304,6 +332,7 @@ def _assemble() -> tuple[type[SceneBase], dict[str, dict[str, Spec]]]:
         fields[t] = (tables[t], default(tables[t]))
     fields["effects"] = (effects, effects())
     fields["numerics"] = (tables["numerics"], default(tables["numerics"]))
+    fields["layers"] = (tables["layers"], default(tables["layers"]))
     for t, model in owned.items():
         fields[t] = (model, default(model))
     fields["output"] = (tables["output"], default(tables["output"]))

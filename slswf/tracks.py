@@ -14,6 +14,7 @@ this symmetric estimate, so the overlap is a lower bound. joined_previous: a par
 touches one of the previous track's band (the fused region is one body across the two lines)."""
 from __future__ import annotations
 
+import json
 import math
 
 import numpy as np
@@ -44,70 +45,94 @@ def distance_to(track: np.ndarray, xy: np.ndarray) -> np.ndarray:
     return best
 
 
+def stages(case) -> list[float]:
+    """Start times of the case's layers (s): [0] for one layer; a build's run.json lists them."""
+    try:
+        layers = json.loads((case.folder / "run.json").read_text()).get("layers")
+    except (OSError, ValueError):
+        layers = None
+    return [float(x["t_start_s"]) for x in layers] if layers else [0.0]
+
+
+def _local(starts: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(layer index, time since that layer's start) of each time."""
+    s = np.clip(np.searchsorted(starts, t, side="right") - 1, 0, len(starts) - 1)
+    return s, t - starts[s]
+
+
 def track_of(case) -> tuple[BeamPath, np.ndarray]:
-    """The scan and the track that fused each particle (index from 0; -1: never fused): of the
-    tracks started by the time it was first at the fusion temperature, the one whose line passes
-    nearest to it (a particle below a line may reach that temperature through conduction after the
-    beam has moved on to the next line)."""
+    """The scan and the track that fused each particle (-1: never fused), numbered over all layers
+    (layer s, track j: s x tracks per layer + j). Within the layer during which it was first at the
+    fusion temperature, of the tracks started by then, the one whose line passes nearest to it (a
+    particle under a line may reach that temperature by conduction after the beam has moved on to
+    the next line)."""
     beam = BeamPath(case.scene.laser)
+    n = len(beam.tracks)
+    starts = np.asarray(stages(case))
     t_fused = case.particles["time_fused_s"].to_numpy()
     fused = ~np.isnan(t_fused)
-    latest = np.clip(beam.track_at(t_fused[fused]), 0, len(beam.tracks) - 1)
+    layer, local = _local(starts, t_fused[fused])
+    latest = np.clip(beam.track_at(local), 0, n - 1)
     xy = case.xyz[fused, :2]
     dist = np.stack([distance_to(t, xy) for t in beam.tracks], axis=1)
-    dist[np.arange(len(beam.tracks))[None, :] > latest[:, None]] = np.inf  # not started yet
+    dist[np.arange(n)[None, :] > latest[:, None]] = np.inf  # not started yet
     k = np.full(len(t_fused), -1)
-    k[fused] = np.argmin(dist, axis=1) if len(xy) else []
+    k[fused] = layer * n + np.argmin(dist, axis=1) if len(xy) else []
     return beam, k
 
 
 def track_table(case) -> pd.DataFrame:
-    """tracks.csv: one row per track of the scan (layer 1: one layer per run)."""
+    """tracks.csv: one row per track of the scan, layer by layer."""
     beam, k = track_of(case)
+    starts = np.asarray(stages(case))
     xyz, r = case.xyz, case.radius
     peak = case.particles["peak_temperature_K"].to_numpy()
-    t_peak = case.particles["time_of_peak_s"].to_numpy()
-    peak_track = np.clip(beam.track_at(t_peak), 0, len(beam.tracks) - 1)
+    layer_of_peak, local_peak = _local(starts, case.particles["time_of_peak_s"].to_numpy())
     n = len(beam.tracks)
-    u, nrm = _frame(beam.tracks[0])
+    peak_track = layer_of_peak * n + np.clip(beam.track_at(local_peak), 0, n - 1)
+    _, nrm = _frame(beam.tracks[0])
     across = xyz[:, :2] @ nrm
     centre = np.array([float(t[0] @ nrm) for t in beam.tracks])  # each line's offset across (straight, parallel tracks)
-    half = np.full(n, math.nan)
-    for j in range(n):
-        band = k == j
+    half = np.full(n * len(starts), math.nan)
+    for g in range(len(half)):
+        j = g % n
+        band = k == g
         if not band.any():
             continue
         if n == 1:
-            half[j] = 0.5 * float((across[band] + r[band]).max() - (across[band] - r[band]).min())
+            half[g] = 0.5 * float((across[band] + r[band]).max() - (across[band] - r[band]).min())
             continue
         other = centre[j - 1] if j else centre[1]
         away = 1.0 if centre[j] >= other else -1.0
         side = (across[band] - centre[j]) * away
         outer = side >= 0
-        half[j] = float((side[outer] + r[band][outer]).max()) if outer.any() else 0.0
+        half[g] = float((side[outer] + r[band][outer]).max()) if outer.any() else 0.0
     pairs = touching_pairs(xyz[k >= 0], r[k >= 0])
     kk = k[k >= 0]
     linked = {(min(a, b), max(a, b)) for a, b in zip(kk[pairs[:, 0]], kk[pairs[:, 1]]) if a != b} if len(pairs) else set()
     rows = []
-    for j, p in enumerate(beam.tracks):
-        in_band = peak_track == j
+    for g in range(len(half)):
+        s, j = divmod(g, n)
+        p = beam.tracks[j]
+        in_band = peak_track == g
         overlap = math.nan
-        if j and not math.isnan(half[j]) and not math.isnan(half[j - 1]) and half[j] > 0:
-            overlap = max(0.0, half[j - 1] + half[j] - abs(centre[j] - centre[j - 1])) / (2 * half[j])
+        if j and not math.isnan(half[g]) and not math.isnan(half[g - 1]) and half[g] > 0:
+            overlap = max(0.0, half[g - 1] + half[g] - abs(centre[j] - centre[j - 1])) / (2 * half[g])
         rows.append({
-            "layer": 1, "track": j + 1, "t_on_s": float(beam.t_on[j]), "t_off_s": float(beam.t_off[j]),
+            "layer": s + 1, "track": j + 1, "t_on_s": float(starts[s] + beam.t_on[j]), "t_off_s": float(starts[s] + beam.t_off[j]),
             "x0_m": float(p[0, 0]), "y0_m": float(p[0, 1]), "x1_m": float(p[-1, 0]), "y1_m": float(p[-1, 1]),
             "peak_temperature_K": float(peak[in_band].max()) if in_band.any() else math.nan,
-            "fused_particles": int((k == j).sum()), "width_m": 0.0 if math.isnan(half[j]) else 2 * half[j],
-            "overlap_fraction": overlap, "joined_previous": bool(j and (j - 1, j) in linked) if j else False,
+            "fused_particles": int((k == g).sum()), "width_m": 0.0 if math.isnan(half[g]) else 2 * half[g],
+            "overlap_fraction": overlap, "joined_previous": bool(j and (g - 1, g) in linked),
         })
     return pd.DataFrame(rows, columns=TRACK_COLUMNS)
 
 
 def summary(table: pd.DataFrame) -> dict:
-    """The summary's per-scan figures: tracks, their mean overlap with the one before (null for a
-    single track, or where a track fused nothing) and whether each joined the one before."""
-    later = table.iloc[1:]
+    """The summary's per-scan figures: tracks (over all layers), their mean overlap with the one
+    before in their layer (null for a single track, or where a track fused nothing) and whether
+    each joined the one before."""
+    later = table[table["track"] > 1]
     ov = later["overlap_fraction"].to_numpy(float)
     return {"tracks": int(len(table)),
             "track_overlap_fraction": float(np.mean(ov)) if len(ov) and not np.isnan(ov).any() else None,
@@ -134,14 +159,18 @@ def draw_cross_section(case, table: pd.DataFrame):
     top = float((z + r * 1e3).max())
     for j, row in table.iterrows():
         c = float(np.array([row.x0_m, row.y0_m]) @ nrm) * 1e3
-        ax.axvline(c, color=f"C{j % 10}", ls="--", lw=0.6)
+        if row.layer == 1:
+            ax.axvline(c, color=f"C{j % 10}", ls="--", lw=0.6)
         if row.width_m > 0:
-            ax.plot([c - row.width_m * 5e2, c + row.width_m * 5e2], [top * 1.04] * 2, color=f"C{j % 10}", lw=2)
+            level = top * (1.02 + 0.04 * row.layer)
+            ax.plot([c - row.width_m * 5e2, c + row.width_m * 5e2], [level] * 2, color=f"C{j % 10}", lw=2)
     ax.autoscale_view()
     ax.set_aspect("equal")
-    joined = int(table["joined_previous"].iloc[1:].sum())
-    ax.set_title(f"fused particles by track, seen along the tracks (grey: not fused); bars: fused widths; "
-                 f"{joined} of {len(table) - 1} tracks joined to the one before", fontsize=8)
+    later = table[table["track"] > 1]
+    layers = int(table["layer"].max())
+    ax.set_title(f"fused particles by track{' and layer' if layers > 1 else ''}, seen along the tracks (grey: not fused); "
+                 f"bars: fused widths; {int(later['joined_previous'].sum())} of {len(later)} tracks joined to the one before",
+                 fontsize=8)
     ax.set_xlabel("across the tracks (mm)")
     ax.set_ylabel("z (mm)")
     return fig

@@ -21,7 +21,7 @@ LAYERS = [  # (layer, module prefixes), bottom first
     ("model", ["slswf.model", "slswf.stability", "slswf.deck"]),
     ("engines", ["slswf.engines"]),
     ("analysis", ["slswf.analysis", "slswf.tracks", "slswf.report", "slswf.vtk_series"]),
-    ("case", ["slswf.case"]),
+    ("case", ["slswf.layered", "slswf.case"]),
     ("executors", ["slswf.sweeps", "slswf.sweep_report", "slswf.converge", "slswf.compare", "slswf.hpc"]),
     ("api", ["slswf.api"]),
     ("cli", ["slswf.cli"]),

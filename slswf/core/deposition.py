@@ -285,8 +285,10 @@ def overlapping(xyz: np.ndarray, radii: np.ndarray, tol: float = 1e-6) -> np.nda
     return np.unique(pairs[gap < -tol * float(radii.min())].max(axis=1))
 
 
-def deposit(radii: np.ndarray, length: float, width: float, rng: np.random.Generator) -> np.ndarray:
-    """Centres of the spheres `radii`, dropped in this order at random points of the bed.
+def deposit(radii: np.ndarray, length: float, width: float, rng: np.random.Generator,
+            base: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
+    """Centres of the spheres `radii`, dropped in this order at random points of the bed (onto the
+    spheres `base` = (centres, radii) where given: a layer spread over the one before; those stay).
 
     Frictionless rolling makes a denser packing than the frictional LAMMPS pour (measured on the
     Table 1 bed after the settle: solid fraction 0.534 against 0.498, mean coordination 4.7
@@ -295,15 +297,25 @@ def deposit(radii: np.ndarray, length: float, width: float, rng: np.random.Gener
     left it overlapping another is dropped again on top (checked; an overlap would explode in
     the settle)."""
     radii = np.asarray(radii, float)
-    dep = _Deposit(length, width, radii)
+    b_xyz, b_r = (np.zeros((0, 3)), np.zeros(0)) if base is None else (np.asarray(base[0], float), np.asarray(base[1], float))
+    nb = len(b_r)
+    every = np.r_[b_r, radii]
+    dep = _Deposit(length, width, every)
+    for j in range(nb):  # the spheres there already (they may overlap each other: a settled bed)
+        p = b_xyz[j].copy()
+        p[0], p[1] = min(max(p[0], 0.0), length), min(max(p[1], 0.0), width)
+        dep.cols.add(j, p, float(b_r[j]))
+        dep.top = max(dep.top, float(p[2] + b_r[j]))
+    dep.cols.xyz[:nb] = b_xyz  # their own centres (the columns only need the clipped ones)
     for i, r in enumerate(radii):
-        dep.drop(i, float(r), rng.uniform(r, length - r), rng.uniform(r, width - r))
+        dep.drop(nb + i, float(r), rng.uniform(r, length - r), rng.uniform(r, width - r))
     for _ in range(5):
-        bad = overlapping(dep.cols.xyz, radii)
+        bad = overlapping(dep.cols.xyz, every)
+        bad = bad[bad >= nb]  # the base's own overlaps are its contacts
         if not len(bad):
-            return dep.cols.xyz.copy()
+            return dep.cols.xyz[nb:].copy()
         for i in bad:
             dep.cols.remove(int(i))
-            r = float(radii[i])
+            r = float(every[i])
             dep.drop(int(i), r, rng.uniform(r, length - r), rng.uniform(r, width - r))
     raise RuntimeError(f"the deposition left {len(bad)} overlapping spheres after 5 tries: use bed.packing = \"poured\"")

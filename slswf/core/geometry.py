@@ -163,3 +163,16 @@ def touching_pairs(xyz: np.ndarray, r: np.ndarray, tol: float = 1e-9) -> np.ndar
         d = np.linalg.norm(xyz[pairs[:, 0]] - xyz[pairs[:, 1]], axis=1)
         pairs = pairs[d <= (r[pairs[:, 0]] + r[pairs[:, 1]]) * (1 + tol)]
     return pairs
+
+
+def surface_height(grid: Grid, xyz: np.ndarray, r: np.ndarray) -> np.ndarray:
+    """Height of the highest sphere surface over each pixel centre (NaN where a vertical ray meets
+    no sphere): the bed's top surface."""
+    owner = ray_cast(grid, xyz, r)
+    out = np.full(owner.shape, np.nan)
+    lit = owner >= 0
+    ix, iy = np.nonzero(lit)
+    o = owner[lit]
+    d2 = (grid.xc[ix] - xyz[o, 0]) ** 2 + (grid.yc[iy] - xyz[o, 1]) ** 2
+    out[lit] = xyz[o, 2] + np.sqrt(np.maximum(r[o] ** 2 - d2, 0.0))
+    return out

@@ -226,6 +226,8 @@ class LiggghtsEngine:
     @classmethod
     def refuse_scene(cls, scene) -> None:
         surface_absorption_only(cls.name, scene)
+        if scene.layers.count > 1:
+            raise SceneError("layers.count", f"the {cls.name} engine runs one layer: use --engine lammps or reference for a build")
         if scene.laser.pattern != "path":  # its beam is one polyline of LIGGGHTS variables
             raise SceneError("laser.pattern", f'the {cls.name} engine scans one path (laser.pattern = "path"): use --engine '
                                               "lammps or reference for a hatch")

@@ -1,0 +1,173 @@
+"""Recoating (deck lammps_inputs/recoat.lmp): a new layer of powder spread by a blade over the
+previous layer, with the bed's DEM contacts in LAMMPS.
+
+The platform drops by `layers.thickness`: the blade's lower edge passes that far above the
+previous layer's mean surface. The new powder (1.25 x what fills the previous layer's surface up to the blade's
+edge at a solid fraction of 0.58) is first dropped and rolled onto the previous layer (slswf/core/deposition.py: a heap at
+rest, as the pour's deposition); LAMMPS then moves the blade over it from x = 0 to past the bed's
+end at `layers.recoater_speed`, striking off the powder above its edge, and lets what is left
+settle. The previous layers are held where they are: their fused particles are one body, and
+the powder around them, at the preheat a few kelvin below melting, is caked in a real machine;
+with this model's cohesionless powder, free previous-layer particles were swept along by the heap
+ahead of the blade (5.6 % of a 2216-particle bed's particles moved more than 0.2 radii, the most
+18 radii, at 0.05 m/s), which a caked bed does not do. Powder pushed past the bed's end is
+removed. Spread layers are cached like poured beds, by the previous bed, what is held, the layer
+and the scene's bed and layer fields."""
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import shutil
+import time
+from pathlib import Path
+
+import numpy as np
+
+from ... import bed as bed_mod
+from ...core.constants import GRAVITY
+from ...core.deposition import deposit
+from ...core.geometry import Grid, surface_height
+from ...core.text import fmt, template
+from ...scene import Scene
+from .mpi import new_lammps, working_directory
+from .pour import pour_parameters
+
+SPREAD_EXCESS = 1.0  # powder brought in, over what fills the previous surface up to the blade's edge at 0.58 solid fraction
+SPREAD_ALGORITHM = 1  # bump when the recipe changes: invalidates cached spreads
+MAX_SETTLE = 5e-3  # s of settling after the blade has passed, at most
+
+
+def mean_surface(scene: Scene, xyz: np.ndarray, r: np.ndarray) -> float:
+    """Mean height of the bed's top surface over the pixels a vertical ray finds a sphere in (m)."""
+    grid = Grid.for_bed(scene.bed.length, scene.bed.width, float(r.min()), max_pixels=400_000)
+    return float(np.nanmean(surface_height(grid, xyz, r)))
+
+
+def previous_top(scene: Scene, previous: bed_mod.BedData, xyz: np.ndarray) -> float:
+    """The level the previous layer was struck to: where the previous blade's edge passed, or over
+    the first bed (poured or deposited, never struck) the 95th percentile of its surface's height."""
+    edge = (previous.info.get("spread") or {}).get("blade_edge_m")
+    if edge is not None:
+        return float(edge)
+    grid = Grid.for_bed(scene.bed.length, scene.bed.width, float(previous.radius.min()), max_pixels=400_000)
+    return float(np.nanpercentile(surface_height(grid, xyz, previous.radius), 95))
+
+
+def spread_key(scene: Scene, xyz: np.ndarray, r: np.ndarray, held: np.ndarray, layer: int) -> str:
+    h = hashlib.sha256()
+    for a in (xyz, r, held.astype(np.uint8)):
+        h.update(np.ascontiguousarray(a).tobytes())
+    spec = {"algorithm": SPREAD_ALGORITHM, "layer": layer, "seed": scene.seed, "bed": scene.bed.model_dump(mode="json"),
+            "layers": scene.layers.model_dump(mode="json"), "density": scene.material.density}
+    h.update(json.dumps(spec, sort_keys=True).encode())
+    return "spread-" + h.hexdigest()[:16]
+
+
+def spread(scene: Scene, previous: bed_mod.BedData, xyz: np.ndarray, layer: int, cache: Path | None = None) -> bed_mod.BedData:
+    """The bed after spreading layer `layer` (2, 3, ...) over the particles at `xyz` (the previous
+    bed's, in its order): those first, in their order, then the new powder. From the cache, or
+    spread once and cached."""
+    r_old = previous.radius
+    top = previous_top(scene, previous, xyz)
+    held = np.ones(len(r_old), dtype=bool)  # the previous layers stay where they are (module docstring)
+    root = cache or bed_mod.cache_root()
+    folder = root / spread_key(scene, xyz, r_old, held, layer)
+    if folder.exists():
+        try:
+            return bed_mod.load(folder)
+        except bed_mod.CorruptBed:
+            shutil.rmtree(folder, ignore_errors=True)
+    work = bed_mod.new_work_folder(cache)
+    try:
+        info = _spread(scene, previous, xyz, held, top, layer, work)
+        info["data_sha256"] = bed_mod.checksum(work / "bed.data")
+        (work / "bed.json").write_text(json.dumps(info, indent=2))
+        try:
+            work.rename(folder)
+        except OSError:  # another process finished first
+            shutil.rmtree(work, ignore_errors=True)
+        return bed_mod.load(folder)
+    except BaseException:
+        shutil.rmtree(work, ignore_errors=True)
+        raise
+
+
+def _spread(scene: Scene, previous: bed_mod.BedData, xyz: np.ndarray, held: np.ndarray, top: float, layer: int,
+            work: Path) -> dict:
+    t_start = time.perf_counter()
+    b, lay = scene.bed, scene.layers
+    rng = np.random.default_rng([scene.seed, layer])
+    r_old = previous.radius
+    z_blade = top + lay.thickness
+    fill = z_blade - mean_surface(scene, xyz, r_old)  # from the previous layer's mean surface to the blade's edge
+    r_new = bed_mod.sample_radii(scene, rng, thickness=SPREAD_EXCESS * fill)
+    new = deposit(r_new, b.length, b.width, rng, base=(xyz, r_old))
+    t_placed = time.perf_counter()
+    radii = np.r_[r_old, r_new]
+    allxyz = np.r_[xyz, new]
+    kinds = np.r_[np.where(held, 2, 1), np.ones(len(r_new), dtype=int)]
+    r_max = float(radii.max())
+    blade = 2 * r_max  # the blade's thickness along x
+    travel = b.length + 2 * r_max  # its front from x = 0 to past the bed's end
+    z_lid = float((allxyz[:, 2] + radii).max() + 40 * r_max)  # the blade reaches the lid: nothing passes over it
+    z_top = z_lid + 2 * r_max
+    x_range = (-blade - 2 * r_max, b.length + 20 * r_max)  # room past the end for what the blade pushes off
+    bed_mod.write_data(work / "recoat.data", allxyz, radii, scene.material.density, (b.length, b.width, z_top), types=kinds,
+                       x_range=x_range)
+    params = previous.info.get("pour") or pour_parameters(scene, radii)
+    dt = params["timestep"]
+    deck = template("recoat.lmp").format(
+        skin=fmt(params["skin"]), kn=fmt(params["kn"]), kt=fmt(params["kt"]), restitution=fmt(params["restitution"]),
+        friction=fmt(params["friction"]), kr=fmt(params["kr"]), rolling_friction=fmt(params["rolling_friction"]),
+        width=fmt(b.width), speed=fmt(lay.recoater_speed), gap=fmt(lay.thickness), blade_back=fmt(-blade),
+        y_lo=fmt(-r_max), y_hi=fmt(b.width + r_max), z_blade=fmt(z_blade), z_top=fmt(z_top + r_max), z_lid=fmt(z_lid),
+        x_end=fmt(x_range[1] - r_max), timestep=fmt(dt),
+    )
+    (work / "in.recoat.lammps").write_text(deck)
+    v_rest = 1e-3 * math.sqrt(GRAVITY * float(radii.min()))
+    blade_steps = int(math.ceil(travel / lay.recoater_speed / dt))
+    chunk = max(1, int(round(5 * params["contact_time"] / dt)))
+    settle_steps, settled = 0, False
+    with working_directory(work):
+        lmp = new_lammps(log="log.recoat.lammps")
+        try:
+            lmp.commands_string(deck)
+            lmp.command(f"run {blade_steps}")
+            while settle_steps * dt < MAX_SETTLE:
+                lmp.command(f"run {chunk} pre no post no")
+                settle_steps += chunk
+                n = lmp.extract_setting("nlocal")
+                x = lmp.numpy.extract_atom("x")[:n]
+                v = lmp.numpy.extract_atom("v")[:n]
+                on_bed = x[:, 0] <= b.length
+                if float(np.sqrt((v[on_bed] ** 2).sum(axis=1)).max()) < v_rest:
+                    settled = True
+                    break
+            n = lmp.extract_setting("nlocal")
+            tag = lmp.numpy.extract_atom("id")[:n].copy()
+            x = lmp.numpy.extract_atom("x")[:n].copy()
+            if lmp.get_natoms() != len(radii):
+                raise RuntimeError(f"the recoat lost atoms: {len(radii) - lmp.get_natoms()}")
+        finally:
+            lmp.close()
+    x = x[np.argsort(tag)]
+    n_old = len(r_old)
+    old_now, new_now = x[:n_old], x[n_old:]
+    keep = (new_now[:, 0] <= b.length - r_new) & (new_now[:, 0] >= r_new)  # on the bed, not overhanging its end
+    out_xyz, out_r = np.r_[old_now, new_now[keep]], np.r_[r_old, r_new[keep]]
+    bed_mod.write_data(work / "bed.data", out_xyz, out_r, scene.material.density,
+                       bed_mod.data_box(b.length, b.width, out_xyz, out_r))
+    moved = np.linalg.norm(old_now - xyz, axis=1)
+    top_after = mean_surface(scene, out_xyz, out_r)
+    surface_before = mean_surface(scene, xyz, r_old)
+    t_end = time.perf_counter()
+    stats = bed_mod.statistics(bed_mod.BedData(xyz=out_xyz, radius=out_r, density=scene.material.density), scene)
+    return {"pour": params, "packing": "spread", "layer": layer, "stats": stats,
+            "spread": {"previous_top_m": top, "surface_before_m": surface_before, "surface_after_m": top_after,
+                       "layer_thickness_m": top_after - surface_before,
+                       "blade_edge_m": z_blade, "new_particles": int(keep.sum()), "brought_particles": len(r_new),
+                       "pushed_off_particles": int((~keep).sum()), "held_particles": int(held.sum()),
+                       "max_displacement_below_m": float(moved.max()) if len(moved) else 0.0,
+                       "blade_time_s": blade_steps * dt, "settle_time_s": settle_steps * dt, "settled": settled},
+            "generation_wall_s": {"placement": t_placed - t_start, "settle": t_end - t_placed, "total": t_end - t_start}}

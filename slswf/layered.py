@@ -1,0 +1,183 @@
+"""A build of several layers (`layers.count` > 1): layer by layer, a case of its own in
+`<out>/layer_<k>/` (scan, then `layers.interlayer_time` of cooling; the last layer the scene's
+cool-down), then a blade spreads the next layer over it (slswf/engines/lammps/recoat.py) and the
+next case starts from the temperatures the last one ended with, the new powder at the preheat.
+The build folder then holds what one case folder holds, over the whole build: particles.csv
+(every particle's peak over all layers, its first fused time, its energies summed, its powder
+`layer`), ledger.csv and timeseries.csv on one clock, tracks.csv layer by layer, run.json (the
+layers' start times), summary.json (with `layers` and `fused.layers`, `fused.interlayer_bonded`)
+and figures/tracks_cross_section.png. The layers' own folders keep their dumps and figures.
+
+The recoat itself takes no simulated time: `interlayer_time` is the cooling between a layer's
+scan and the next layer's; the new powder arrives at the preheat temperature."""
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+import pandas as pd
+
+from . import __version__
+from . import bed as bed_mod
+from . import tracks
+from .analysis import Case
+from .casefolder import SUMMARY, atomic_write, claim, exclusive, failed_summary, merge_summary, remove_ours, write_json
+from .core.figures import save
+from .core.geometry import touching_pairs
+from .core.paths import check_path
+from .core.units import kelvin_to_celsius
+from .effects import LEDGER_TERMS, SIDE_TERMS
+from .engines import build_bed, spread_layer
+from .scene import Scene, from_dict
+
+BUILD_FILES = ["particles.csv", "ledger.csv", "timeseries.csv", "tracks.csv", "run.json", "scene.toml"]
+
+
+def layer_scene(scene: Scene, k: int) -> Scene:
+    """Layer k's case: one layer, cooling `interlayer_time` after its scan (the last: the cool-down)."""
+    d = scene.to_dict()
+    d["layers"]["count"] = 1
+    if k < scene.layers.count:
+        d["numerics"]["cooldown"] = scene.layers.interlayer_time
+    d["name"] = f"{scene.name}-layer{k}"[:64]
+    return from_dict(d)
+
+
+def run(scene: Scene, out: Path, *, run_case: Callable[..., dict], prepare: Callable, bed: bed_mod.BedData | None = None,
+        progress: bool = False, engine: str = "lammps") -> dict:
+    """Run the build into `out` and return its summary (status "failed" with the layer that failed)."""
+    out = check_path(out, "--out").resolve()
+    t0 = time.perf_counter()
+    first = layer_scene(scene, 1)
+    current = bed or build_bed(first, progress=progress)
+    prepared = prepare(first, bed=current, progress=progress, engine=engine)  # refusals before the folder is touched
+    claim(out, "case")
+    with exclusive(out):
+        remove_ours(out, [SUMMARY] + BUILD_FILES)
+        atomic_write(out / "scene.toml", scene.to_toml())
+        stages: list[dict] = []
+        temperature = None
+        start = 0.0
+        for k in range(1, scene.layers.count + 1):
+            s_k = layer_scene(scene, k)
+            t_spread = 0.0
+            if k > 1:
+                parts = pd.read_csv(out / f"layer_{k - 1}" / "particles.csv")
+                t_s = time.perf_counter()
+                current = spread_layer(scene, current, parts[["x_m", "y_m", "z_m"]].to_numpy(), k)
+                t_spread = time.perf_counter() - t_s
+                fresh = np.full(current.n - len(parts), scene.bed.temperature)
+                temperature = np.r_[parts["final_temperature_K"].to_numpy(), fresh]
+                prepared = prepare(s_k, bed=current, progress=progress, initial_temperature=temperature, engine=engine)
+            summary = run_case(s_k, out / f"layer_{k}", bed=current, prepared=prepared, engine=engine, progress=progress)
+            stages.append({"layer": k, "folder": f"layer_{k}", "t_start_s": start, "particles": current.n,
+                           "simulated_time_s": summary.get("simulated_time_s"), "wall_time_s": summary.get("wall_time_s"),
+                           "spread_wall_s": t_spread, "spread": current.info.get("spread")})
+            if summary.get("status") != "ok":
+                failed = failed_summary(f"layer {k}: {summary.get('error')}", engine=engine, layers=stages)
+                write_json(out / SUMMARY, failed)
+                return failed
+            start += float(summary["simulated_time_s"])
+        result = merge(out, scene, stages, engine, time.perf_counter() - t0)
+        write_json(out / SUMMARY, result)
+        return result
+
+
+def merge(out: Path, scene: Scene, stages: list[dict], engine: str, wall: float) -> dict:
+    """The build folder's files from its layers' case folders."""
+    n_final = stages[-1]["particles"]
+    peak = np.full(n_final, -np.inf)
+    t_peak = np.zeros(n_final)
+    t_fused = np.full(n_final, np.nan)
+    energies: dict[str, np.ndarray] = {}
+    ledgers, series = [], []
+    carry: dict[str, float] = {}
+    for st in stages:
+        folder, t0 = out / st["folder"], st["t_start_s"]
+        p = pd.read_csv(folder / "particles.csv")
+        n = len(p)
+        hotter = p["peak_temperature_K"].to_numpy() > peak[:n]
+        peak[:n][hotter] = p["peak_temperature_K"].to_numpy()[hotter]
+        t_peak[:n][hotter] = p["time_of_peak_s"].to_numpy()[hotter] + t0
+        first = np.isnan(t_fused[:n]) & p["time_fused_s"].notna().to_numpy()
+        t_fused[:n][first] = p["time_fused_s"].to_numpy()[first] + t0
+        for c in p.columns:
+            if c.endswith("_J"):
+                energies.setdefault(c, np.zeros(n_final))[:n] += p[c].to_numpy()
+        led = pd.read_csv(folder / "ledger.csv")
+        ts = pd.read_csv(folder / "timeseries.csv")
+        if ledgers:  # its first row is the previous layer's last
+            led, ts = led.iloc[1:].copy(), ts.iloc[1:].copy()
+        led["time_s"] += t0
+        ts["time_s"] += t0
+        for c in [*LEDGER_TERMS, *SIDE_TERMS, "stored_J"]:
+            if c in led:
+                led[c] += carry.get(c, 0.0)
+        if "laser_absorbed_J" in ts:
+            ts["laser_absorbed_J"] += carry.get("laser_absorbed_J", 0.0)
+        carry = {c: float(led[c].iloc[-1]) for c in led.columns if c.endswith("_J")}
+        ts.insert(len(ts.columns), "layer", st["layer"])
+        ledgers.append(led)
+        series.append(ts)
+    last = pd.read_csv(out / stages[-1]["folder"] / "particles.csv")
+    counts = [st["particles"] for st in stages]
+    layer_of = np.searchsorted(np.cumsum(counts), np.arange(n_final), side="right") + 1
+    parts = last[["id", "x_m", "y_m", "z_m", "radius_m", "exposed_area_m2", "final_temperature_K"]].copy()
+    parts["peak_temperature_K"], parts["time_of_peak_s"], parts["time_fused_s"] = peak, t_peak, t_fused
+    for c, v in energies.items():
+        parts[c] = v
+    parts["layer"] = layer_of
+    atomic_write(out / "particles.csv", parts.to_csv(index=False, float_format="%.10g"))
+    atomic_write(out / "ledger.csv", pd.concat(ledgers).to_csv(index=False))
+    layer1 = json.loads((out / stages[0]["folder"] / "run.json").read_text())
+    write_json(out / "run.json", {"engine": engine, "timestep_s": layer1["timestep_s"], "layers": stages, "wall_time_s": wall})
+    case = Case(out)
+    case.add_effect_columns()
+    fused_t = case.particles["time_fused_s"].to_numpy()
+    series = pd.concat(series)
+    series["fused_particles"] = [int((fused_t <= t + 1e-12).sum()) for t in series["time_s"]]
+    series["fused_area_m2"] = [case.stamps.area(fused_t <= t + 1e-12) for t in series["time_s"]]
+    atomic_write(out / "timeseries.csv", series.to_csv(index=False, float_format="%.10g"))
+    atomic_write(out / "tracks.csv", case.tracks.to_csv(index=False, float_format="%.10g"))
+    pk, t_pk = case.peak()
+    fused = case.fused() | tracks.summary(case.tracks) | by_layer(case, layer_of, scene.layers.count)
+    summaries = [json.loads((out / st["folder"] / SUMMARY).read_text()) for st in stages]
+    figures = []
+    if scene.output.figures:
+        (out / "figures").mkdir(exist_ok=True)
+        fig = tracks.draw_cross_section(case, case.tracks)
+        figures.append(str(save(fig, out / "figures" / "tracks_cross_section.png").relative_to(out)))
+        figures += [f"{st['folder']}/{f}" for st, s in zip(stages, summaries) for f in s.get("figures", [])]
+    summary = {
+        "status": "ok", "error": None, "engine": engine, "engine_version": summaries[-1].get("engine_version"), "slswf_version": __version__,
+        "particles": n_final, "timestep_s": layer1["timestep_s"], "steps": sum(s["steps"] for s in summaries),
+        "simulated_time_s": float(case.ledger["time_s"].iloc[-1]), "wall_time_s": wall,
+        "peak_temperature_K": pk, "peak_temperature_C": kelvin_to_celsius(pk), "time_of_peak_s": t_pk,
+        "fused": fused, "energy": case.energy(), "degraded_particles": case.degraded(), "warnings": case.warnings(),
+        "effects": list(scene.effects.enabled), "figures": figures,
+        "layers": [{**st, "peak_temperature_K": s.get("peak_temperature_K"),
+                    "fused_particles": int(((fused_t >= st["t_start_s"]) & (fused_t < st["t_start_s"] + s["simulated_time_s"])).sum())}
+                   for st, s in zip(stages, summaries)],
+    }
+    for e in case.effects:
+        extra = e.summary(case)
+        if "laser_incident_J" in extra:  # over every layer's scan, not one
+            extra["laser_incident_J"] = sum(s.get("laser_incident_J", 0.0) for s in summaries)
+        merge_summary(summary, extra)
+    return summary
+
+
+def by_layer(case: Case, layer_of: np.ndarray, count: int) -> dict:
+    """fused.layers: fused particles of each powder layer; fused.interlayer_bonded: for layers 2, 3,
+    ..., its fused particles that touch a fused particle of the layer below."""
+    m = case.fused_mask()
+    per = [int((m & (layer_of == k)).sum()) for k in range(1, count + 1)]
+    idx = np.flatnonzero(m)
+    pairs = touching_pairs(case.xyz[idx], case.radius[idx])
+    i, j = idx[pairs[:, 0]], idx[pairs[:, 1]]
+    a, b = layer_of[i], layer_of[j]
+    bonded = [len(set(i[(a == k) & (b == k - 1)]) | set(j[(b == k) & (a == k - 1)])) for k in range(2, count + 1)]
+    return {"layers": per, "interlayer_bonded": bonded}

@@ -1,0 +1,112 @@
+"""Builds of several layers (layers.count > 1): the blade's spread layer, temperatures and fused
+flags carried from layer to layer, the build folder's merged records, refusals."""
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pandas as pd
+import pytest
+from click.testing import CliRunner
+
+from slswf import case
+from slswf.core.geometry import Grid, surface_height
+from slswf.cli import main
+from slswf.core.errors import SceneError
+from slswf.engines import spread_layer
+from slswf.engines.lammps.pour import build
+from slswf.engines.lammps.recoat import mean_surface
+
+from .conftest import effects, make_scene
+
+R = 50e-6
+
+
+def test_a_blade_over_a_flat_bed_leaves_a_layer_of_the_requested_thickness(tmp_path):
+    """A deposited bed (flat on the scale of the bed, rough on the scale of a particle): the blade's
+    edge passes `thickness` above its top (the 95th percentile of its surface's height), and the
+    new layer's mean surface ends up `thickness` above the old one, within a particle radius."""
+    thickness = 150e-6
+    s = make_scene(bed={"length": 0.8e-3, "width": 0.8e-3, "thickness": 0.25e-3, "particle_radius": R, "packing": "deposited"},
+                   laser={"path": [[0.2e-3, 0.4e-3], [0.6e-3, 0.4e-3]]},
+                   layers={"count": 2, "thickness": thickness, "recoater_speed": 0.05}, effects=effects("laser"))
+    below = build(s)
+    xyz, r = below.xyz, below.radius
+    heights = surface_height(Grid.for_bed(0.8e-3, 0.8e-3, R), xyz, r)
+    bed = spread_layer(s, below, xyz, 2, cache=tmp_path / "cache")
+    sp = bed.info["spread"]
+    assert sp["previous_top_m"] == pytest.approx(np.nanpercentile(heights, 95), abs=0.02 * R)
+    assert sp["blade_edge_m"] == pytest.approx(sp["previous_top_m"] + thickness, rel=1e-12)
+    new_xyz, new_r = bed.xyz[len(r):], bed.radius[len(r):]
+    assert sp["new_particles"] == len(new_r) > 0
+    assert sp["brought_particles"] == sp["new_particles"] + sp["pushed_off_particles"]
+    rise = mean_surface(s, bed.xyz, bed.radius) - mean_surface(s, xyz, r)
+    assert rise == pytest.approx(thickness, abs=R)
+    assert sp["layer_thickness_m"] == pytest.approx(rise, rel=1e-9)
+    # nothing is left above the blade's edge (but for a particle pressed into the passing blade's lower face
+    # by the heap, by its contact overlap), nothing off the bed
+    assert (new_xyz[:, 2] + new_r).max() <= sp["blade_edge_m"] + 0.2 * R
+    assert (new_xyz[:, 0] >= new_r).all() and (new_xyz[:, 0] <= 0.8e-3 - new_r).all()
+    # the layer below stays where it was, to the bit
+    np.testing.assert_array_equal(bed.xyz[: len(r)], xyz)
+    # spread once: the same call again reads the cache
+    again = spread_layer(s, below, xyz, 2, cache=tmp_path / "cache")
+    np.testing.assert_array_equal(again.xyz, bed.xyz)
+
+
+BUILD = dict(bed={"length": 1.0e-3, "width": 0.8e-3, "thickness": 0.25e-3, "particle_radius": R, "packing": "deposited"},
+             laser={"pattern": "hatch", "hatch_region": [[0.3e-3, 0.3e-3], [0.7e-3, 0.5e-3]], "hatch_spacing": 0.2e-3,
+                    "radius": 100e-6, "speed": 0.5, "power": 2.0},
+             layers={"count": 2, "thickness": 120e-6, "interlayer_time": 1e-3, "recoater_speed": 0.1},
+             effects=effects("laser", "conduction", "plate"), numerics={"timestep": 1e-4, "output_interval": 2e-4, "cooldown": 1e-3},
+             output={"figures": False})
+
+
+def test_a_build_carries_temperatures_and_fused_flags_from_layer_to_layer(tmp_path):
+    s = make_scene(**BUILD)
+    summary = case.run(s, tmp_path / "build")
+    assert summary["status"] == "ok", summary.get("error")
+    out = tmp_path / "build"
+    one, two = (pd.read_csv(out / f"layer_{k}" / "particles.csv") for k in (1, 2))
+    build = pd.read_csv(out / "particles.csv")
+    n1 = len(one)
+    assert len(two) == len(build) == summary["particles"] > n1
+    # layer 2 starts where layer 1 ended: the old particles at their final temperatures, the new at the preheat
+    start = pd.read_csv(out / "layer_2" / "ledger.csv")["mean_temperature_K"].iloc[0]
+    expected = (one["final_temperature_K"].sum() + (len(two) - n1) * s.bed.temperature) / len(two)
+    assert start == pytest.approx(expected, rel=1e-9)
+    # fused flags carry: a particle fused in layer 1 keeps its first fused time (layer 2 may heat it again)
+    f1 = one["time_fused_s"].notna().to_numpy()
+    assert f1.sum() > 0
+    np.testing.assert_allclose(build["time_fused_s"][:n1][f1], one["time_fused_s"][f1], rtol=0, atol=1e-12)
+    t2 = summary["layers"][1]["t_start_s"]
+    later = build["time_fused_s"].notna().to_numpy() & ~np.r_[f1, np.zeros(len(build) - n1, bool)]
+    assert (build["time_fused_s"][later] >= t2).all()
+    assert (build["peak_temperature_K"][:n1].to_numpy() >= one["peak_temperature_K"].to_numpy()).all()
+    # the build's records: one clock, energies summed, the ledger closing
+    e1, e2 = (json.loads((out / f"layer_{k}" / "summary.json").read_text())["energy"] for k in (1, 2))
+    assert summary["energy"]["laser_absorbed_J"] == pytest.approx(e1["laser_absorbed_J"] + e2["laser_absorbed_J"], rel=1e-9)
+    assert summary["energy"]["laser_absorbed_J"] == pytest.approx(2 * s.material.absorptivity * s.laser.power * s.laser.on_time, rel=2e-3)
+    assert summary["energy"]["balance_error"] < 1e-9
+    led = pd.read_csv(out / "ledger.csv")
+    assert np.all(np.diff(led["time_s"]) > 0) and led["time_s"].iloc[-1] == pytest.approx(summary["simulated_time_s"])
+    # per layer: the powder layer of each particle, fused counts, tracks of both layers
+    f = summary["fused"]
+    assert list(build["layer"].unique()) == [1, 2] and (build["layer"][:n1] == 1).all()
+    assert sum(f["layers"]) == f["particles"] and f["layers"][1] > 0
+    assert 0 < f["interlayer_bonded"][0] <= f["layers"][1]
+    tracks = pd.read_csv(out / "tracks.csv")
+    assert list(tracks["layer"]) == [1, 1, 2, 2] and tracks["fused_particles"].sum() == f["particles"]
+    assert tracks["t_on_s"][tracks["layer"] == 2].iloc[0] == pytest.approx(t2, rel=1e-9)
+    # the spread layer is recorded
+    sp = summary["layers"][1]["spread"]
+    assert sp["layer_thickness_m"] == pytest.approx(120e-6, abs=R)
+
+
+def test_builds_refuse_what_they_cannot_carry():
+    with pytest.raises(SceneError, match="effects.mechanics: is not available with layers.count > 1"):
+        make_scene(layers={"count": 2}, effects={**effects("laser"), "mechanics": True})
+    with pytest.raises(SceneError, match="layers.thickness: .* less than the largest particle's diameter"):
+        make_scene(layers={"count": 2, "thickness": 80e-6})
+    res = CliRunner().invoke(main, ["run", "--set", "layers.count=2", "--engine", "liggghts", "--out", "/tmp/never-made"])
+    assert res.exit_code == 2 and "layers.count: the liggghts engine runs one layer" in res.output, res.output
