@@ -24,6 +24,7 @@ import pandas as pd
 
 from . import analysis, report, sweep_report
 from . import case as case_mod
+from . import tracks as tracks_mod
 from . import scene as scene_mod
 from . import sweeps as sweep_mod
 from .casefolder import SUMMARY, failed_summary, read_summary
@@ -138,9 +139,19 @@ class Plots:
         """The fused region from above, on `ax` (e.g. one panel of your own figure) or on its own."""
         return report.draw_fused_region(self._analysis, ax=ax)
 
+    def tracks_cross_section(self) -> Figure:
+        """The fused particles seen along the tracks, by track (and layer): a scan of several tracks or layers."""
+        fig = tracks_mod.draw_cross_section(self._analysis, self._analysis.tracks)
+        if fig is None:
+            raise ValueError(f"{self._case.folder} scanned one track: no cross-section across tracks")
+        return fig
+
     def names(self) -> list[str]:
-        """The figures of this case: the four of every case and those of its enabled effects."""
-        return [Path(n).stem for n in report.CASE_FIGURES] + [Path(n).stem for e in self._analysis.effects for n in e.figure_names]
+        """The figures of this case: the four of every case, the cross-section of a scan of several
+        tracks or layers, and those of its enabled effects."""
+        several = len(self._analysis.tracks) > 1
+        return ([Path(n).stem for n in report.CASE_FIGURES] + ["tracks_cross_section"] * several
+                + [Path(n).stem for e in self._analysis.effects for n in e.figure_names])
 
     def __getattr__(self, name: str):
         if name.startswith("_"):

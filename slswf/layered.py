@@ -53,6 +53,7 @@ def run(scene: Scene, out: Path, *, run_case: Callable[..., dict], prepare: Call
     t0 = time.perf_counter()
     first = layer_scene(scene, 1)
     current = bed or build_bed(first, progress=progress)
+    bed_s = time.perf_counter() - t0
     prepared = prepare(first, bed=current, progress=progress, engine=engine)  # refusals before the folder is touched
     claim(out, "case")
     with exclusive(out):
@@ -81,13 +82,14 @@ def run(scene: Scene, out: Path, *, run_case: Callable[..., dict], prepare: Call
                 write_json(out / SUMMARY, failed)
                 return failed
             start += float(summary["simulated_time_s"])
-        result = merge(out, scene, stages, engine, time.perf_counter() - t0)
+        result = merge(out, scene, stages, engine, time.perf_counter() - t0, bed_s)
         write_json(out / SUMMARY, result)
         return result
 
 
-def merge(out: Path, scene: Scene, stages: list[dict], engine: str, wall: float) -> dict:
+def merge(out: Path, scene: Scene, stages: list[dict], engine: str, wall: float, bed_s: float) -> dict:
     """The build folder's files from its layers' case folders."""
+    t_merge = time.perf_counter()
     n_final = stages[-1]["particles"]
     peak = np.full(n_final, -np.inf)
     t_peak = np.zeros(n_final)
@@ -123,8 +125,8 @@ def merge(out: Path, scene: Scene, stages: list[dict], engine: str, wall: float)
         ledgers.append(led)
         series.append(ts)
     last = pd.read_csv(out / stages[-1]["folder"] / "particles.csv")
-    counts = [st["particles"] for st in stages]
-    layer_of = np.searchsorted(np.cumsum(counts), np.arange(n_final), side="right") + 1
+    totals = [st["particles"] for st in stages]  # particles after each layer's spread: the first of layer k+1 is totals[k-1]
+    layer_of = np.searchsorted(totals, np.arange(n_final), side="right") + 1
     parts = last[["id", "x_m", "y_m", "z_m", "radius_m", "exposed_area_m2", "final_temperature_K"]].copy()
     parts["peak_temperature_K"], parts["time_of_peak_s"], parts["time_fused_s"] = peak, t_peak, t_fused
     for c, v in energies.items():
@@ -162,6 +164,11 @@ def merge(out: Path, scene: Scene, stages: list[dict], engine: str, wall: float)
                     "fused_particles": int(((fused_t >= st["t_start_s"]) & (fused_t < st["t_start_s"] + s["simulated_time_s"])).sum())}
                    for st, s in zip(stages, summaries)],
     }
+    # where the time went, over the layers: the first bed, the spreads, and each layer's case
+    timing = {k: sum(float((s.get("timing") or {}).get(k) or 0.0) for s in summaries)
+              for k in ("prepare_s", "engine_s", "analysis_s", "figures_s")}
+    summary["timing"] = {"bed_s": bed_s, "spread_s": sum(st["spread_wall_s"] for st in stages),
+                         **timing, "merge_s": time.perf_counter() - t_merge}
     for e in case.effects:
         extra = e.summary(case)
         if "laser_incident_J" in extra:  # over every layer's scan, not one

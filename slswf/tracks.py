@@ -168,9 +168,9 @@ def draw_cross_section(case, table: pd.DataFrame):
     ax.set_aspect("equal")
     later = table[table["track"] > 1]
     layers = int(table["layer"].max())
-    ax.set_title(f"fused particles by track{' and layer' if layers > 1 else ''}, seen along the tracks (grey: not fused); "
-                 f"bars: fused widths; {int(later['joined_previous'].sum())} of {len(later)} tracks joined to the one before",
-                 fontsize=8)
+    ax.set_title(f"fused particles by track{' and layer' if layers > 1 else ''}, seen along the tracks (grey: not fused)\n"
+                 f"bars: fused widths{', layer by layer' if layers > 1 else ''}; {int(later['joined_previous'].sum())} of "
+                 f"{len(later)} tracks joined to the one before", fontsize=8)
     ax.set_xlabel("across the tracks (mm)")
     ax.set_ylabel("z (mm)")
     return fig

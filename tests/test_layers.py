@@ -57,7 +57,7 @@ def test_a_blade_over_a_flat_bed_leaves_a_layer_of_the_requested_thickness(tmp_p
 BUILD = dict(bed={"length": 1.0e-3, "width": 0.8e-3, "thickness": 0.25e-3, "particle_radius": R, "packing": "deposited"},
              laser={"pattern": "hatch", "hatch_region": [[0.3e-3, 0.3e-3], [0.7e-3, 0.5e-3]], "hatch_spacing": 0.2e-3,
                     "radius": 100e-6, "speed": 0.5, "power": 2.0},
-             layers={"count": 2, "thickness": 120e-6, "interlayer_time": 1e-3, "recoater_speed": 0.1},
+             layers={"count": 3, "thickness": 120e-6, "interlayer_time": 1e-3, "recoater_speed": 0.1},
              effects=effects("laser", "conduction", "plate"), numerics={"timestep": 1e-4, "output_interval": 2e-4, "cooldown": 1e-3},
              output={"figures": False})
 
@@ -70,7 +70,7 @@ def test_a_build_carries_temperatures_and_fused_flags_from_layer_to_layer(tmp_pa
     one, two = (pd.read_csv(out / f"layer_{k}" / "particles.csv") for k in (1, 2))
     build = pd.read_csv(out / "particles.csv")
     n1 = len(one)
-    assert len(two) == len(build) == summary["particles"] > n1
+    assert len(build) == summary["particles"] > len(two) > n1
     # layer 2 starts where layer 1 ended: the old particles at their final temperatures, the new at the preheat
     start = pd.read_csv(out / "layer_2" / "ledger.csv")["mean_temperature_K"].iloc[0]
     expected = (one["final_temperature_K"].sum() + (len(two) - n1) * s.bed.temperature) / len(two)
@@ -85,22 +85,34 @@ def test_a_build_carries_temperatures_and_fused_flags_from_layer_to_layer(tmp_pa
     assert (build["peak_temperature_K"][:n1].to_numpy() >= one["peak_temperature_K"].to_numpy()).all()
     # the build's records: one clock, energies summed, the ledger closing
     e1, e2 = (json.loads((out / f"layer_{k}" / "summary.json").read_text())["energy"] for k in (1, 2))
-    assert summary["energy"]["laser_absorbed_J"] == pytest.approx(e1["laser_absorbed_J"] + e2["laser_absorbed_J"], rel=1e-9)
-    assert summary["energy"]["laser_absorbed_J"] == pytest.approx(2 * s.material.absorptivity * s.laser.power * s.laser.on_time, rel=2e-3)
+    e3 = json.loads((out / "layer_3" / "summary.json").read_text())["energy"]
+    assert summary["energy"]["laser_absorbed_J"] == pytest.approx(e1["laser_absorbed_J"] + e2["laser_absorbed_J"] + e3["laser_absorbed_J"], rel=1e-9)
+    assert summary["energy"]["laser_absorbed_J"] == pytest.approx(3 * s.material.absorptivity * s.laser.power * s.laser.on_time, rel=2e-3)
     assert summary["energy"]["balance_error"] < 1e-9
     led = pd.read_csv(out / "ledger.csv")
     assert np.all(np.diff(led["time_s"]) > 0) and led["time_s"].iloc[-1] == pytest.approx(summary["simulated_time_s"])
     # per layer: the powder layer of each particle, fused counts, tracks of both layers
     f = summary["fused"]
-    assert list(build["layer"].unique()) == [1, 2] and (build["layer"][:n1] == 1).all()
-    assert sum(f["layers"]) == f["particles"] and f["layers"][1] > 0
-    assert 0 < f["interlayer_bonded"][0] <= f["layers"][1]
+    news = [summary["layers"][k]["spread"]["new_particles"] for k in (1, 2)]
+    assert list(build["layer"].value_counts().sort_index()) == [n1, *news]  # each particle's powder layer
+    assert (build["layer"][:n1] == 1).all() and (build["layer"][n1:n1 + news[0]] == 2).all()
+    assert sum(f["layers"]) == f["particles"] and f["layers"][1] > 0 and f["layers"][2] > 0
+    assert 0 < f["interlayer_bonded"][0] <= f["layers"][1] and 0 < f["interlayer_bonded"][1] <= f["layers"][2]
     tracks = pd.read_csv(out / "tracks.csv")
-    assert list(tracks["layer"]) == [1, 1, 2, 2] and tracks["fused_particles"].sum() == f["particles"]
+    assert list(tracks["layer"]) == [1, 1, 2, 2, 3, 3] and tracks["fused_particles"].sum() == f["particles"]
     assert tracks["t_on_s"][tracks["layer"] == 2].iloc[0] == pytest.approx(t2, rel=1e-9)
-    # the spread layer is recorded
+    # the spread layer is recorded, and where the time went
     sp = summary["layers"][1]["spread"]
     assert sp["layer_thickness_m"] == pytest.approx(120e-6, abs=R)
+    assert set(summary["timing"]) == {"bed_s", "spread_s", "prepare_s", "engine_s", "analysis_s", "figures_s", "merge_s"}
+    assert summary["timing"]["spread_s"] > 0
+    # the build reopens through the API, its cross-section across tracks and layers drawn
+    import slswf
+
+    build_case = slswf.Case(out)
+    assert build_case.ok and "tracks_cross_section" in build_case.plot.names()
+    assert build_case.plot.tracks_cross_section().axes
+    assert list(build_case.timeseries["layer"].unique()) == [1, 2, 3]
 
 
 def test_builds_refuse_what_they_cannot_carry():
