@@ -106,6 +106,10 @@ def draw_process_window(ok: pd.DataFrame):
         h = r.get("laser.hatch_spacing")
         text = f"{r['power_W']:g} W, {r['speed_m_s']:g} m/s" + (f", h {h * 1e6:.0f} um" if h is not None and h == h else "")
         ax.annotate(text, (x, y), textcoords="offset points", xytext=(4, 4 + 9 * (k % 3)), fontsize=6)  # staggered: points share y = 0
+    if "interlayer_bonded" in ok:  # builds: where a layer did not bond to the one below
+        loose = ok["interlayer_bonded"].fillna(0).to_numpy(float) == 0
+        if loose.any():
+            ax.scatter(e[loose], np.nan_to_num(ov[loose]), s=80, marker="x", c="k", label="a layer not bonded to the one below")
     ax.axhline(0.0, color="grey", lw=0.6)
     ax.set(xlabel="area energy density P/(v h_s) (J/cm²)", ylabel="fused width shared with the previous track (fraction)",
            title="hatch process window: track overlap against energy density")

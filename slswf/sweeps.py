@@ -33,7 +33,8 @@ SWEEP_COLUMNS = ["power_W", "speed_m_s", "status", "peak_temperature_K", "peak_t
 EXTRA_COLUMNS = ["fused_length_m", "fused_taken_at_s", "time_of_peak_s", "laser_absorbed_J", "particles", "timestep_s",
                  "degraded_particles", "error"]
 
-# a sweep with hatched scans: the tracks' overlap and joining, and the area energy density P/(v h_s)
+# a sweep with hatched scans: the tracks' overlap and joining, and the area energy density P/(v h_s);
+# with several layers also interlayer_bonded (fused particles touching fused ones of the layer below, over all layers)
 HATCH_COLUMNS = ["fused_tracks", "track_overlap_fraction", "tracks_joined", "area_energy_density_J_m2"]
 
 
@@ -244,6 +245,8 @@ def row(folder: Path, scene: scene_mod.Scene, point: Point) -> dict:
         r.update({"fused_tracks": fused.get("tracks"), "track_overlap_fraction": fused.get("track_overlap_fraction"),
                   "tracks_joined": fused.get("tracks_joined"),
                   "area_energy_density_J_m2": scene.laser.power / (scene.laser.speed * scene.laser.hatch_spacing)})
+    if scene.layers.count > 1:
+        r["interlayer_bonded"] = sum(fused.get("interlayer_bonded") or []) if s.get("status") == "ok" else None
     for col, path in effect_columns(scenes_of_sweep=[scene]).items():
         value = s
         for key in path:
@@ -265,6 +268,7 @@ def collect(out: Path, points: list[Point], scenes: list[scene_mod.Scene]) -> pd
     rows = [row(out / p.folder_name, s, p) for p, s in zip(points, scenes)]
     grid_cols = [k for k, _ in points[0].values if k not in ("laser.power", "laser.speed")] if points else []
     scan = HATCH_COLUMNS if any(s.laser.pattern == "hatch" for s in scenes) else []
+    scan = scan + (["interlayer_bonded"] if any(s.layers.count > 1 for s in scenes) else [])
     table = pd.DataFrame(rows, columns=SWEEP_COLUMNS + grid_cols + EXTRA_COLUMNS[:-1] + scan + list(effect_columns(scenes)) + ["error"])
     atomic_write(out / "sweep.csv", table.to_csv(index=False, float_format="%.8g"))
     return table

@@ -122,3 +122,14 @@ def test_builds_refuse_what_they_cannot_carry():
         make_scene(layers={"count": 2, "thickness": 80e-6})
     res = CliRunner().invoke(main, ["run", "--set", "layers.count=2", "--engine", "liggghts", "--out", "/tmp/never-made"])
     assert res.exit_code == 2 and "layers.count: the liggghts engine runs one layer" in res.output, res.output
+
+
+def test_a_sweep_of_builds_records_the_interlayer_bonding(tmp_path):
+    import slswf
+
+    scene = slswf.load_scene(overrides={**BUILD, "layers": {**BUILD["layers"], "count": 2}})
+    sw = slswf.sweep(scene, power=[0.05, 2.0], out=tmp_path / "sw", progress=False)
+    t = sw.table
+    assert list(t["status"]) == ["ok", "ok"]
+    assert t["interlayer_bonded"].iloc[0] == 0 < t["interlayer_bonded"].iloc[1]  # 0.05 W fuses nothing
+    assert (tmp_path / "sw" / "figures" / "track_overlap_vs_energy_density.png").is_file()
