@@ -27,6 +27,8 @@ def parse_engines(text: str) -> list[str]:
 
 
 def run(scene, engines: list[str], out: Path, progress: bool = False) -> pd.DataFrame:
+    if scene.layers.count > 1:
+        raise SceneError("layers.count", "slswf compare runs cases of one layer (LIGGGHTS runs no build): set layers.count = 1")
     prepared = case.prepare(scene, progress=progress)  # one bed, one time step for every engine
     out = Path(out)
     rows = []

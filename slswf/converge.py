@@ -37,6 +37,9 @@ def ladder(scene_path, overrides: list[str], vary: str | None) -> tuple[str, lis
 
 def run(scene_path, overrides: list[str], key: str, values: list, out: Path, progress: bool = True) -> pd.DataFrame:
     scenes = [scene_mod.load(scene_path, overrides + [f"{key}={v!r}"]) for v in values]
+    if any(s.layers.count > 1 for s in scenes):
+        raise SceneError("layers.count", "slswf converge runs cases of one layer: set layers.count = 1 (a build's layers "
+                                         "are each such a case)")
     prepared = [case.prepare(s, progress=progress) for s in scenes]  # refuses an unstable rung before any run
     out = Path(out)
     rows = []

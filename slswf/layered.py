@@ -25,23 +25,28 @@ from . import bed as bed_mod
 from . import tracks
 from .analysis import Case
 from .casefolder import SUMMARY, atomic_write, claim, exclusive, failed_summary, merge_summary, remove_ours, write_json
+from .core.errors import SceneError
 from .core.figures import save
 from .core.geometry import touching_pairs
 from .core.paths import check_path
 from .core.units import kelvin_to_celsius
 from .effects import LEDGER_TERMS, SIDE_TERMS
-from .engines import build_bed, spread_layer
+from .engines import build_bed, spread_layer, spread_speed_limit as speed_limit
 from .scene import Scene, from_dict
 
 BUILD_FILES = ["particles.csv", "ledger.csv", "timeseries.csv", "tracks.csv", "run.json", "scene.toml"]
 
 
-def layer_scene(scene: Scene, k: int) -> Scene:
-    """Layer k's case: one layer, cooling `interlayer_time` after its scan (the last: the cool-down)."""
+def layer_scene(scene: Scene, k: int, contact_radius_ratio: float | None = None) -> Scene:
+    """Layer k's case: one layer, cooling `interlayer_time` after its scan (the last: the cool-down),
+    with the contact radius ratio the first layer's bed was calibrated to, where given (the layers
+    below keep the conductances they had)."""
     d = scene.to_dict()
     d["layers"]["count"] = 1
     if k < scene.layers.count:
         d["numerics"]["cooldown"] = scene.layers.interlayer_time
+    if contact_radius_ratio is not None:
+        d["material"]["contact_radius_ratio"] = contact_radius_ratio
     d["name"] = f"{scene.name}-layer{k}"[:64]
     return from_dict(d)
 
@@ -55,6 +60,12 @@ def run(scene: Scene, out: Path, *, run_case: Callable[..., dict], prepare: Call
     current = bed or build_bed(first, progress=progress)
     bed_s = time.perf_counter() - t0
     prepared = prepare(first, bed=current, progress=progress, engine=engine)  # refusals before the folder is touched
+    fastest = speed_limit(current)
+    if scene.layers.recoater_speed > fastest:
+        raise SceneError("layers.recoater_speed", f"{scene.layers.recoater_speed:g} m/s: a blade faster than {fastest:.3g} m/s "
+                                                  "drives the powder it meets more than 0.2 radii into it with this bed's contact "
+                                                  "stiffness; lower the speed")
+    chi = None
     claim(out, "case")
     with exclusive(out):
         remove_ours(out, [SUMMARY] + BUILD_FILES)
@@ -63,20 +74,27 @@ def run(scene: Scene, out: Path, *, run_case: Callable[..., dict], prepare: Call
         temperature = None
         start = 0.0
         for k in range(1, scene.layers.count + 1):
-            s_k = layer_scene(scene, k)
+            s_k = layer_scene(scene, k, chi)
             t_spread = 0.0
             if k > 1:
-                parts = pd.read_csv(out / f"layer_{k - 1}" / "particles.csv")
-                t_s = time.perf_counter()
-                current = spread_layer(scene, current, parts[["x_m", "y_m", "z_m"]].to_numpy(), k)
-                t_spread = time.perf_counter() - t_s
-                fresh = np.full(current.n - len(parts), scene.bed.temperature)
-                temperature = np.r_[parts["final_temperature_K"].to_numpy(), fresh]
-                prepared = prepare(s_k, bed=current, progress=progress, initial_temperature=temperature, engine=engine)
+                try:  # a spread or a layer that cannot start fails the build, with a summary that says where
+                    parts = pd.read_csv(out / f"layer_{k - 1}" / "particles.csv")
+                    t_s = time.perf_counter()
+                    current = spread_layer(scene, current, parts[["x_m", "y_m", "z_m"]].to_numpy(), k)
+                    t_spread = time.perf_counter() - t_s
+                    fresh = np.full(current.n - len(parts), scene.bed.temperature)
+                    temperature = np.r_[parts["final_temperature_K"].to_numpy(), fresh]
+                    prepared = prepare(s_k, bed=current, progress=progress, initial_temperature=temperature, engine=engine)
+                except Exception as e:
+                    failed = failed_summary(f"layer {k}: spreading or preparing it: {type(e).__name__}: {e}", engine=engine, layers=stages)
+                    write_json(out / SUMMARY, failed)
+                    return failed
             summary = run_case(s_k, out / f"layer_{k}", bed=current, prepared=prepared, engine=engine, progress=progress)
             stages.append({"layer": k, "folder": f"layer_{k}", "t_start_s": start, "particles": current.n,
-                           "simulated_time_s": summary.get("simulated_time_s"), "wall_time_s": summary.get("wall_time_s"),
-                           "spread_wall_s": t_spread, "spread": current.info.get("spread")})
+                           "timestep_s": summary.get("timestep_s"), "simulated_time_s": summary.get("simulated_time_s"),
+                           "wall_time_s": summary.get("wall_time_s"), "spread_wall_s": t_spread, "spread": current.info.get("spread")})
+            if k == 1 and (scene.effects.conduction or scene.effects.plate):
+                chi = (summary.get("bed") or {}).get("contact_radius_ratio")
             if summary.get("status") != "ok":
                 failed = failed_summary(f"layer {k}: {summary.get('error')}", engine=engine, layers=stages)
                 write_json(out / SUMMARY, failed)
@@ -153,16 +171,25 @@ def merge(out: Path, scene: Scene, stages: list[dict], engine: str, wall: float,
         fig = tracks.draw_cross_section(case, case.tracks)
         figures.append(str(save(fig, out / "figures" / "tracks_cross_section.png").relative_to(out)))
         figures += [f"{st['folder']}/{f}" for st, s in zip(stages, summaries) for f in s.get("figures", [])]
+    starts = np.asarray([st["t_start_s"] for st in stages])
+    fused_in = tracks.layer_index(starts, fused_t)
+    warnings = case.warnings()
+    for st in stages[1:]:
+        sp = st["spread"] or {}
+        if sp.get("layer_thickness_m", 0.0) < 0.5 * scene.layers.thickness:
+            warnings.append(f"layer {st['layer']}: the blade left a layer {sp.get('layer_thickness_m', 0.0) * 1e6:.0f} um thick "
+                            f"({sp.get('new_particles', 0)} particles) for layers.thickness {scene.layers.thickness * 1e6:.0f} um: "
+                            "a gap of a few particle diameters holds few of them; raise layers.thickness")
     summary = {
         "status": "ok", "error": None, "engine": engine, "engine_version": summaries[-1].get("engine_version"), "slswf_version": __version__,
-        "particles": n_final, "timestep_s": layer1["timestep_s"], "steps": sum(s["steps"] for s in summaries),
+        "particles": n_final, "timestep_s": min(st["timestep_s"] for st in stages), "steps": sum(s["steps"] for s in summaries),
         "simulated_time_s": float(case.ledger["time_s"].iloc[-1]), "wall_time_s": wall,
         "peak_temperature_K": pk, "peak_temperature_C": kelvin_to_celsius(pk), "time_of_peak_s": t_pk,
-        "fused": fused, "energy": case.energy(), "degraded_particles": case.degraded(), "warnings": case.warnings(),
+        "fused": fused, "energy": case.energy(), "degraded_particles": case.degraded(), "warnings": warnings,
         "effects": list(scene.effects.enabled), "figures": figures,
-        "layers": [{**st, "peak_temperature_K": s.get("peak_temperature_K"),
-                    "fused_particles": int(((fused_t >= st["t_start_s"]) & (fused_t < st["t_start_s"] + s["simulated_time_s"])).sum())}
-                   for st, s in zip(stages, summaries)],
+        "layers": [{**st, "peak_temperature_K": s.get("peak_temperature_K"), "fused_particles": int((fused_in == i).sum()),
+                    "laser_penetration_depth_m": s.get("laser_penetration_depth_m")}
+                   for i, (st, s) in enumerate(zip(stages, summaries))],
     }
     # where the time went, over the layers: the first bed, the spreads, and each layer's case
     timing = {k: sum(float((s.get("timing") or {}).get(k) or 0.0) for s in summaries)
@@ -173,6 +200,9 @@ def merge(out: Path, scene: Scene, stages: list[dict], engine: str, wall: float,
         extra = e.summary(case)
         if "laser_incident_J" in extra:  # over every layer's scan, not one
             extra["laser_incident_J"] = sum(s.get("laser_incident_J", 0.0) for s in summaries)
+        # each layer's own (summary.layers): over the build, the energy of the layers below would
+        # count as deposited as deep below the last surface as they now lie
+        extra.pop("laser_penetration_depth_m", None)
         merge_summary(summary, extra)
     return summary
 

@@ -151,6 +151,10 @@ class LaserBase(_Model):
                 raise SceneError("laser.hatch_region", f"no hatch line at {self.hatch_angle:g} degrees crosses it: give it "
                                                        "an extent across the lines")
         if not self.scan_time <= MAX_SCAN_TIME:
+            jumps = self.scan_time - self.on_time
+            if jumps > self.on_time:
+                raise SceneError("laser.jump_time", f"{self.jump_time:g} s between {len(self.tracks)} hatch lines makes a scan of "
+                                                    f"{self.scan_time:g} s, more than {MAX_SCAN_TIME:g} s: is the jump time in s?")
             raise SceneError("laser.speed", f"{self.speed:g} m/s scans the {self.path_length:g} m path in {self.scan_time:g} s, "
                                             f"more than {MAX_SCAN_TIME:g} s: is the speed in m/s?")
         return self
@@ -217,8 +221,8 @@ class NumericsBase(_Model):
 class LayersBase(_Model):
     """A build of several layers: after each layer's scan and `interlayer_time` of cooling, a blade
     spreads a new layer of powder `thickness` thick over it (the platform drops by `thickness`; the
-    blade's lower edge passes that far above the previous layer's mean surface), and the new layer
-    is scanned with the same scan. One layer (count = 1) is the single-layer case of before."""
+    blade's lower edge passes that far above the level the previous layer was struck to), and the
+    new layer is scanned with the same scan. One layer (count = 1) is the single-layer case of before."""
 
     count: Annotated[int, Field(ge=1, le=50)] = 1
     thickness: Length = 150e-6
@@ -226,7 +230,7 @@ class LayersBase(_Model):
     recoat: Literal["blade"] = "blade"
     # m/s; machines spread at 0.05-0.3 m/s. Without cohesion or gas drag, a faster blade throws the
     # cohesionless model powder up (a particle hit at v rises about v^2/(2 g))
-    recoater_speed: Annotated[float, _si("speed"), Field(gt=0, le=10, allow_inf_nan=False)] = 0.05
+    recoater_speed: Annotated[float, _si("speed"), Field(gt=0, le=1, allow_inf_nan=False)] = 0.05
 
 
 class OutputBase(_Model):

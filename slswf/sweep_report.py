@@ -96,9 +96,13 @@ def draw_process_window(ok: pd.DataFrame):
     fig, ax = subplots(figsize=(6.5, 4))
     e = ok["area_energy_density_J_m2"].to_numpy(float) / 1e4
     ov = ok["track_overlap_fraction"].to_numpy(float)
-    joined = ok["tracks_joined"].astype(str).str.lower().eq("true").to_numpy()
-    ax.scatter(e[joined], ov[joined], s=45, c="C0", label="every track joined the one before")
-    ax.scatter(e[~joined], np.nan_to_num(ov[~joined]), s=45, facecolors="none", edgecolors="C1", lw=1.5, label="a track did not join")
+    said = ok["tracks_joined"].astype(str).str.lower()
+    joined, apart = said.eq("true").to_numpy(), said.eq("false").to_numpy()  # neither: one track per layer
+    ax.scatter(e[joined], np.nan_to_num(ov[joined]), s=45, c="C0", label="every track joined the one before")
+    ax.scatter(e[apart], np.nan_to_num(ov[apart]), s=45, facecolors="none", edgecolors="C1", lw=1.5, label="a track did not join")
+    single = ~(joined | apart)
+    if single.any():
+        ax.scatter(e[single], np.zeros(int(single.sum())), s=30, c="0.6", marker="s", label="one track: no overlap")
     bad = (ok["degraded_particles"].fillna(0).to_numpy(float) > 0)
     if bad.any():
         ax.scatter(e[bad], np.nan_to_num(ov[bad]), s=140, facecolors="none", edgecolors="red", lw=1.2, label="degrades (above T_deg)")
@@ -106,8 +110,8 @@ def draw_process_window(ok: pd.DataFrame):
         h = r.get("laser.hatch_spacing")
         text = f"{r['power_W']:g} W, {r['speed_m_s']:g} m/s" + (f", h {h * 1e6:.0f} um" if h is not None and h == h else "")
         ax.annotate(text, (x, y), textcoords="offset points", xytext=(4, 4 + 9 * (k % 3)), fontsize=6)  # staggered: points share y = 0
-    if "interlayer_bonded" in ok:  # builds: where a layer did not bond to the one below
-        loose = ok["interlayer_bonded"].fillna(0).to_numpy(float) == 0
+    if "interlayer_bonded_min" in ok:  # builds: where some layer did not bond to the one below
+        loose = ok["interlayer_bonded_min"].fillna(0).to_numpy(float) == 0
         if loose.any():
             ax.scatter(e[loose], np.nan_to_num(ov[loose]), s=80, marker="x", c="k", label="a layer not bonded to the one below")
     ax.axhline(0.0, color="grey", lw=0.6)

@@ -34,7 +34,8 @@ EXTRA_COLUMNS = ["fused_length_m", "fused_taken_at_s", "time_of_peak_s", "laser_
                  "degraded_particles", "error"]
 
 # a sweep with hatched scans: the tracks' overlap and joining, and the area energy density P/(v h_s);
-# with several layers also interlayer_bonded (fused particles touching fused ones of the layer below, over all layers)
+# with several layers also interlayer_bonded_min (the fewest fused particles of a layer touching fused ones of the
+# layer below, over the layers: 0 where some layer did not bond)
 HATCH_COLUMNS = ["fused_tracks", "track_overlap_fraction", "tracks_joined", "area_energy_density_J_m2"]
 
 
@@ -246,7 +247,8 @@ def row(folder: Path, scene: scene_mod.Scene, point: Point) -> dict:
                   "tracks_joined": fused.get("tracks_joined"),
                   "area_energy_density_J_m2": scene.laser.power / (scene.laser.speed * scene.laser.hatch_spacing)})
     if scene.layers.count > 1:
-        r["interlayer_bonded"] = sum(fused.get("interlayer_bonded") or []) if s.get("status") == "ok" else None
+        bonded = fused.get("interlayer_bonded")
+        r["interlayer_bonded_min"] = min(bonded) if s.get("status") == "ok" and bonded else None  # the weakest interface
     for col, path in effect_columns(scenes_of_sweep=[scene]).items():
         value = s
         for key in path:
@@ -268,7 +270,7 @@ def collect(out: Path, points: list[Point], scenes: list[scene_mod.Scene]) -> pd
     rows = [row(out / p.folder_name, s, p) for p, s in zip(points, scenes)]
     grid_cols = [k for k, _ in points[0].values if k not in ("laser.power", "laser.speed")] if points else []
     scan = HATCH_COLUMNS if any(s.laser.pattern == "hatch" for s in scenes) else []
-    scan = scan + (["interlayer_bonded"] if any(s.layers.count > 1 for s in scenes) else [])
+    scan = scan + (["interlayer_bonded_min"] if any(s.layers.count > 1 for s in scenes) else [])
     table = pd.DataFrame(rows, columns=SWEEP_COLUMNS + grid_cols + EXTRA_COLUMNS[:-1] + scan + list(effect_columns(scenes)) + ["error"])
     atomic_write(out / "sweep.csv", table.to_csv(index=False, float_format="%.8g"))
     return table

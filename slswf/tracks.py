@@ -1,17 +1,19 @@
 """Per track of a scan: what each hatch line fused, how wide, and whether it joined the one before
 (tracks.csv, the summary's fused.tracks, fused.track_overlap_fraction, fused.tracks_joined).
 
-A fused particle belongs to the track that fused it: of the tracks started by the time it was
-first at the fusion temperature, the one whose line passes nearest to it (the latest started is
-not always it: a particle under a line can reach that temperature by conduction after the beam
-has gone on to the next line). The tracks' fused bands partition the fused particles. Across a track (perpendicular to its first segment),
-its band's outer half-width w_k is taken on the side away from the track before it (track 1: away
-from track 2), where no earlier track fused anything: the half of the track that shows its own
-extent. The track's fused width is 2 w_k (a melt zone symmetric about the line), and the width it
-shares with the previous track, d apart, is w_(k-1) + w_k - d when positive: overlap_fraction =
-that over 2 w_k. The side facing the previous track, preheated by it, fuses somewhat wider than
-this symmetric estimate, so the overlap is a lower bound. joined_previous: a particle of the band
-touches one of the previous track's band (the fused region is one body across the two lines)."""
+A fused particle belongs to the track that fused it: within the layer during which it was first
+at the fusion temperature, of the tracks started by then, the one whose line passes nearest to it
+(the latest started is not always it: a particle under a line can reach that temperature by
+conduction after the beam has gone on to the next line). The tracks' fused bands partition the
+fused particles. Across a track (perpendicular to its first segment), its band's half-width w_k
+is taken on the side away from the track before it (track 1: away from track 2), where no
+earlier track fused anything (on a line along the bed's edge, with nothing beyond it, on its
+other side). The track's fused width is 2 w_k (a melt zone symmetric about the line), and the
+width it shares with the previous track, d apart, is w_(k-1) + w_k - d when positive (at most
+the narrower width): overlap_fraction = that over 2 w_k, at most 1. The side facing the previous
+track, preheated by it, fuses somewhat wider than this symmetric estimate, so the overlap is a
+lower bound. joined_previous: a particle of the band touches one of the previous track's band
+(the fused region is one body across the two lines)."""
 from __future__ import annotations
 
 import json
@@ -54,9 +56,16 @@ def stages(case) -> list[float]:
     return [float(x["t_start_s"]) for x in layers] if layers else [0.0]
 
 
+def layer_index(starts: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """Index of the layer each time belongs to (NaN times: -1)."""
+    t = np.asarray(t, float)
+    return np.where(np.isnan(t), -1, _local(starts, np.nan_to_num(t))[0])
+
+
 def _local(starts: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(layer index, time since that layer's start) of each time."""
-    s = np.clip(np.searchsorted(starts, t, side="right") - 1, 0, len(starts) - 1)
+    # a layer's run ends at the next one's start: that instant (its last step) is the earlier layer's
+    s = np.clip(np.searchsorted(starts, t, side="left") - 1, 0, len(starts) - 1)
     return s, t - starts[s]
 
 
@@ -106,7 +115,9 @@ def track_table(case) -> pd.DataFrame:
         away = 1.0 if centre[j] >= other else -1.0
         side = (across[band] - centre[j]) * away
         outer = side >= 0
-        half[g] = float((side[outer] + r[band][outer]).max()) if outer.any() else 0.0
+        if not outer.any():  # a line on the bed's edge: nothing beyond it; its inner side then
+            side, outer = -side, side <= 0
+        half[g] = float((side[outer] + r[band][outer]).max())
     pairs = touching_pairs(xyz[k >= 0], r[k >= 0])
     kk = k[k >= 0]
     linked = {(min(a, b), max(a, b)) for a, b in zip(kk[pairs[:, 0]], kk[pairs[:, 1]]) if a != b} if len(pairs) else set()
@@ -116,8 +127,9 @@ def track_table(case) -> pd.DataFrame:
         p = beam.tracks[j]
         in_band = peak_track == g
         overlap = math.nan
-        if j and not math.isnan(half[g]) and not math.isnan(half[g - 1]) and half[g] > 0:
-            overlap = max(0.0, half[g - 1] + half[g] - abs(centre[j] - centre[j - 1])) / (2 * half[g])
+        if j and half[g] > 0 and half[g - 1] > 0:  # NaN (a track that fused nothing) compares False
+            shared = min(half[g - 1] + half[g] - abs(centre[j] - centre[j - 1]), 2 * half[g - 1], 2 * half[g])
+            overlap = min(max(shared, 0.0) / (2 * half[g]), 1.0)
         rows.append({
             "layer": s + 1, "track": j + 1, "t_on_s": float(starts[s] + beam.t_on[j]), "t_off_s": float(starts[s] + beam.t_off[j]),
             "x0_m": float(p[0, 0]), "y0_m": float(p[0, 1]), "x1_m": float(p[-1, 0]), "y1_m": float(p[-1, 1]),

@@ -94,6 +94,8 @@ def test_hatch_fields_are_checked_and_named():
         make_scene(laser={"jump_time": 1e-4})
     with pytest.raises(SceneError, match=r"laser.hatch_region\[1\]: point .* outside the bed top"):
         make_scene(laser={**HATCH, "hatch_region": [[0.5e-3, 0.3e-3], [3.5e-3, 0.7e-3]]})
+    with pytest.raises(SceneError, match=r"laser.jump_time: 2000 s between 3 hatch lines .* is the jump time in s\?"):
+        make_scene(laser={**HATCH, "jump_time": 2000.0})
     with pytest.raises(SceneError, match="laser.hatch_spacing: .* more than 10000 hatch lines"):
         make_scene(laser={**HATCH, "hatch_spacing": 1e-9})
     from slswf.engines.liggghts import LiggghtsEngine
@@ -224,3 +226,18 @@ def test_a_hatch_spacing_sweep_maps_the_process_window(tmp_path):
     assert t["track_overlap_fraction"].iloc[0] > t["track_overlap_fraction"].iloc[1] == 0.0
     assert (tmp_path / "sw" / "figures" / "track_overlap_vs_energy_density.png").is_file()
     assert sw.plot.track_overlap_vs_energy_density().axes
+
+
+def test_lines_on_the_bed_edges_get_their_width_from_the_inner_side(tmp_path):
+    """A hatch over the whole bed puts its first and last lines on the bed's edges, with nothing
+    beyond them: their widths come from the side inside the bed; overlaps stay within [0, 1]."""
+    s = make_scene(bed=TRACKS_BED, effects=effects("laser", "conduction"), numerics=TRACK_NUMERICS,
+                   laser={**TRACK_LASER, "pattern": "hatch", "hatch_region": [[0.0, 0.0], [1.6e-3, 1.2e-3]], "hatch_spacing": 0.3e-3})
+    summary, table, _ = _run(s, build(s), tmp_path / "edges")
+    assert len(table) == 5 and table["y0_m"].iloc[0] == 0.0 and table["y0_m"].iloc[-1] == pytest.approx(1.2e-3)
+    fused = table["fused_particles"] > 0
+    assert fused.all() and (table["width_m"] > 0).all()
+    later = table["overlap_fraction"].iloc[1:]
+    assert ((later >= 0) & (later <= 1)).all()
+    assert summary["fused"]["track_overlap_fraction"] is not None
+

@@ -131,5 +131,33 @@ def test_a_sweep_of_builds_records_the_interlayer_bonding(tmp_path):
     sw = slswf.sweep(scene, power=[0.05, 2.0], out=tmp_path / "sw", progress=False)
     t = sw.table
     assert list(t["status"]) == ["ok", "ok"]
-    assert t["interlayer_bonded"].iloc[0] == 0 < t["interlayer_bonded"].iloc[1]  # 0.05 W fuses nothing
+    assert t["interlayer_bonded_min"].iloc[0] == 0 < t["interlayer_bonded_min"].iloc[1]  # 0.05 W fuses nothing
     assert (tmp_path / "sw" / "figures" / "track_overlap_vs_energy_density.png").is_file()
+
+
+def test_layer_of_a_time_at_a_layer_boundary_is_the_earlier_layer():
+    from slswf.tracks import layer_index
+
+    starts = np.array([0.0, 0.01, 0.02])
+    got = layer_index(starts, np.array([0.0, 0.005, 0.01, 0.010001, 0.02, 0.03, np.nan]))
+    assert list(got) == [0, 0, 0, 1, 1, 2, -1]  # a layer's last step (t = the next start) is its own
+
+
+def test_a_blade_too_fast_for_the_contacts_is_refused_before_anything_is_written(tmp_path):
+    s = make_scene(**{**BUILD, "layers": {**BUILD["layers"], "recoater_speed": 0.9}})
+    with pytest.raises(SceneError, match=r"layers.recoater_speed: 0.9 m/s: a blade faster than [0-9.]+ m/s drives"):
+        case.run(s, tmp_path / "build")
+    assert not (tmp_path / "build").exists()
+
+
+def test_a_spread_that_fails_leaves_a_failed_build_summary(tmp_path, monkeypatch):
+    from slswf import layered
+
+    def broken(*a, **k):
+        raise RuntimeError("the recoat lost atoms: 3")
+
+    monkeypatch.setattr(layered, "spread_layer", broken)
+    summary = case.run(make_scene(**{**BUILD, "layers": {**BUILD["layers"], "count": 2}}), tmp_path / "build")
+    assert summary["status"] == "failed" and summary["error"].startswith("layer 2: spreading or preparing it: RuntimeError")
+    on_disk = json.loads((tmp_path / "build" / "summary.json").read_text())
+    assert on_disk["status"] == "failed" and [x["layer"] for x in on_disk["layers"]] == [1]

@@ -10,7 +10,7 @@ from .driver import run as run_engine
 from .lammps.engine import LammpsEngine
 from .lammps.mpi import mpi_rank, mpiexec_path, world_size
 from .lammps.pour import build as build_bed  # beds are poured with LAMMPS, whichever engine runs the case
-from .lammps.recoat import spread as spread_layer  # and layers spread by a blade in LAMMPS
+from .lammps.recoat import speed_limit as spread_speed_limit, spread as spread_layer  # and layers spread by a blade in LAMMPS
 from .liggghts import LiggghtsEngine
 from .reference import ReferenceEngine
 
@@ -24,4 +24,4 @@ def engine_class(name: str) -> type[Engine]:
         raise SceneError("--engine", f"unknown engine {name!r} (known: {', '.join(ENGINES)})") from None
 
 
-__all__ = ["CHECKPOINT_FOLDER", "load_checkpoint", "remove_checkpoint", "run_key", "stop_signals", "ENGINES", "Engine", "Final", "Segment", "build_bed", "spread_layer", "engine_class", "run_engine", "mpi_rank", "world_size", "mpiexec_path", "refuse_unsupported"]
+__all__ = ["CHECKPOINT_FOLDER", "load_checkpoint", "remove_checkpoint", "run_key", "stop_signals", "ENGINES", "Engine", "Final", "Segment", "build_bed", "spread_layer", "spread_speed_limit", "engine_class", "run_engine", "mpi_rank", "world_size", "mpiexec_path", "refuse_unsupported"]

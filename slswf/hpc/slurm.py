@@ -162,6 +162,8 @@ def write_batch(scene_path, overrides: list[str], points: list[sweep_mod.Point],
                 opts: SlurmOptions, progress: bool = False) -> Path:
     """Prepare every case folder (scene, bed, deck), the manifest and submit.sh. Validates all first."""
     opts.validate()
+    if opts.ranks > 1 and any(s.layers.count > 1 for s in scenes):
+        raise SceneError("--ranks", "a build of several layers runs on one MPI rank: submit it with --ranks 1")
     beds: dict[str, bed_mod.BedData] = {}
     prepared = []
     for s in scenes:

@@ -2,11 +2,12 @@
 previous layer, with the bed's DEM contacts in LAMMPS.
 
 The platform drops by `layers.thickness`: the blade's lower edge passes that far above the
-previous layer's mean surface. The new powder (1.25 x what fills the previous layer's surface up to the blade's
-edge at a solid fraction of 0.58) is first dropped and rolled onto the previous layer (slswf/core/deposition.py: a heap at
+level the previous layer was struck to (the previous blade's edge; over the first bed, never
+struck, the 95th percentile of its surface's height). The new powder (what fills the previous
+layer's mean surface up to the blade's edge at a solid fraction of 0.58) is first dropped and rolled onto the previous layer (slswf/core/deposition.py: a heap at
 rest, as the pour's deposition); LAMMPS then moves the blade over it from x = 0 to past the bed's
-end at `layers.recoater_speed`, striking off the powder above its edge, and lets what is left
-settle. The previous layers are held where they are: their fused particles are one body, and
+end at `layers.recoater_speed`, striking off the powder above its edge, then removes the blade
+and lets what is left settle. The previous layers are held where they are: their fused particles are one body, and
 the powder around them, at the preheat a few kelvin below melting, is caked in a real machine;
 with this model's cohesionless powder, free previous-layer particles were swept along by the heap
 ahead of the blade (5.6 % of a 2216-particle bed's particles moved more than 0.2 radii, the most
@@ -42,6 +43,17 @@ def mean_surface(scene: Scene, xyz: np.ndarray, r: np.ndarray) -> float:
     """Mean height of the bed's top surface over the pixels a vertical ray finds a sphere in (m)."""
     grid = Grid.for_bed(scene.bed.length, scene.bed.width, float(r.min()), max_pixels=400_000)
     return float(np.nanmean(surface_height(grid, xyz, r)))
+
+
+MAX_IMPACT_OVERLAP = 0.2  # of r_min: a particle hit by the blade at v overlaps it by about v t_c / pi
+
+
+def speed_limit(bed: bed_mod.BedData) -> float:
+    """The fastest blade the bed's contacts take (m/s): one the powder meets at v overlaps it by
+    about v t_c / pi (t_c the contact time of the smallest particle), kept under 0.2 r_min."""
+    params = bed.info.get("pour") or {}
+    t_c = params.get("contact_time")
+    return math.inf if not t_c else MAX_IMPACT_OVERLAP * float(bed.radius.min()) * math.pi / float(t_c)
 
 
 def previous_top(scene: Scene, previous: bed_mod.BedData, xyz: np.ndarray) -> float:
@@ -134,6 +146,7 @@ def _spread(scene: Scene, previous: bed_mod.BedData, xyz: np.ndarray, held: np.n
         try:
             lmp.commands_string(deck)
             lmp.command(f"run {blade_steps}")
+            lmp.command("unfix blade")  # past the bed's end: the settle goes on without it
             while settle_steps * dt < MAX_SETTLE:
                 lmp.command(f"run {chunk} pre no post no")
                 settle_steps += chunk
