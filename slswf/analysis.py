@@ -18,7 +18,7 @@ from scipy.sparse.csgraph import connected_components
 
 from . import scene as scene_mod
 from .casefolder import atomic_write
-from .core.geometry import DiscStamps, Grid, disc_union_area, touching_pairs  # noqa: F401 (Grid: the type of Case.grid)
+from .core.geometry import DiscStamps, Grid, disc_union_area, touching_pairs, voronoi_solid_fraction  # noqa: F401 (Grid: the type of Case.grid)
 from .core.scan import BeamPath
 from .effects import LEDGER_TERMS, LOSSES, SIDE_TERMS, SOURCES, enabled, fusion_temperature
 from .model import exposure_grid
@@ -191,9 +191,12 @@ class Case:
         m = self.fused_mask()
         xyz, r = self.xyz[m], self.radius[m]
         out = {"particles": int(m.sum()), "area_m2": 0.0, "width_m": 0.0, "depth_m": 0.0, "length_m": 0.0,
-               "taken_at_s": float(self.ledger["time_s"].iloc[-1]), "segments": 0, "continuous": False}
+               "taken_at_s": float(self.ledger["time_s"].iloc[-1]), "segments": 0, "continuous": False,
+               "relative_density": None, "relative_density_particles": 0}
         if not m.any():
             return out
+        # solid fraction of the fused region: the fused particles' volume over their Voronoi cells'
+        out["relative_density"], out["relative_density_particles"] = voronoi_solid_fraction(self.xyz, self.radius, m)
         p = np.asarray(self.scene.laser.tracks[0], float)
         u = (p[1] - p[0]) / np.linalg.norm(p[1] - p[0])  # along the first track's first segment
         n = np.array([-u[1], u[0]])

@@ -209,3 +209,16 @@ def test_beam_switching_is_exact_for_steps_that_do_not_divide_the_scan(tmp_path,
         assert (t_scan / dt) % 1 > 0.1  # the step does not divide the scan
         assert e["laser_absorbed_J"] / s.material.absorptivity + e["laser_transmitted_J"] == pytest.approx(s.laser.power * t_scan, rel=1e-9)
         assert e["laser_absorbed_J"] == pytest.approx(s.material.absorptivity * s.laser.power * t_scan, rel=1e-3)
+
+
+def test_relative_density_of_a_lattice_is_its_solid_fraction():
+    """Voronoi cells of a simple cubic lattice's interior spheres are the lattice's cubes: the solid
+    fraction is pi/6 exactly; the open cells of the faces are left out."""
+    from slswf.core.geometry import voronoi_solid_fraction
+
+    g = np.stack(np.meshgrid(*[np.arange(8)] * 3, indexing="ij"), -1).reshape(-1, 3) * 2e-4 + 1e-4
+    r = np.full(len(g), 1e-4)
+    inner = np.all((g > 3e-4) & (g < 1.3e-3), axis=1)
+    frac, used = voronoi_solid_fraction(g, r, inner)
+    assert frac == pytest.approx(math.pi / 6, rel=1e-9) and used == inner.sum() > 100
+    assert voronoi_solid_fraction(g, r, np.zeros(len(g), bool)) == (None, 0)

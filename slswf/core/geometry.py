@@ -5,7 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.spatial import cKDTree
+from scipy.spatial import ConvexHull, QhullError, Voronoi, cKDTree
 
 
 @dataclass(frozen=True)
@@ -176,3 +176,41 @@ def surface_height(grid: Grid, xyz: np.ndarray, r: np.ndarray) -> np.ndarray:
     d2 = (grid.xc[ix] - xyz[o, 0]) ** 2 + (grid.yc[iy] - xyz[o, 1]) ** 2
     out[lit] = xyz[o, 2] + np.sqrt(np.maximum(r[o] ** 2 - d2, 0.0))
     return out
+
+
+def voronoi_solid_fraction(xyz: np.ndarray, r: np.ndarray, which: np.ndarray) -> tuple[float | None, int]:
+    """Solid fraction of the region the spheres `which` (a mask) fill, by Voronoi tessellation of
+    their centres among all the spheres near them: sum of their volumes over the sum of their cells'
+    volumes, over the spheres whose cell is closed (at the free surface or a wall a cell is open or
+    reaches out into the empty space: those are left out). (fraction or None, spheres used)."""
+    idx = np.flatnonzero(which)
+    if len(idx) == 0:
+        return None, 0
+    reach = 4 * float(r.max())
+    lo, hi = xyz[idx].min(axis=0) - reach, xyz[idx].max(axis=0) + reach
+    near = np.flatnonzero(np.all((xyz >= lo) & (xyz <= hi), axis=1))
+    if len(near) < 5:
+        return None, 0
+    try:
+        vor = Voronoi(xyz[near])
+    except QhullError:
+        return None, 0
+    pos = {int(p): k for k, p in enumerate(near)}
+    solid = cells = 0.0
+    used = 0
+    top = float((xyz[:, 2] + r).max())
+    for i in idx:
+        region = vor.regions[vor.point_region[pos[int(i)]]]
+        if not region or -1 in region:
+            continue
+        v = vor.vertices[region]
+        # a cell reaching past the bed's top or below the plate, or far from its sphere, borders empty space
+        if v[:, 2].max() > top or v[:, 2].min() < 0 or np.linalg.norm(v - xyz[i], axis=1).max() > reach:
+            continue
+        try:
+            cells += ConvexHull(v).volume
+        except QhullError:
+            continue
+        solid += 4.0 / 3.0 * np.pi * float(r[i]) ** 3
+        used += 1
+    return (solid / cells if cells > 0 else None), used
