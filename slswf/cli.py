@@ -66,7 +66,9 @@ def main() -> None:
               help="lammps: in-process LAMMPS; reference: numpy implementation of the paper's equations; liggghts: LIGGGHTS 3.8.")
 @click.option("--quiet", is_flag=True, help="No progress bars.")
 def run(scene, out, overrides, engine, quiet):
-    """Run one case and write its case folder (summary.json, timeseries.csv, dumps, figures).
+    """Run one case and write its case folder (summary.json, timeseries.csv, dumps, figures). A
+    build of several layers (layers.count > 1) writes one case folder per layer, layer_<k>/, and
+    the build's merged files beside them.
 
     A case stopped by SIGUSR1/SIGTERM, or killed after a checkpoint (numerics.checkpoint_interval,
     seconds of wall time), continues from its last checkpoint when run again into the same folder
@@ -295,7 +297,9 @@ def deck(scene, overrides):
 @SET_OPT
 def check(scene, overrides):
     """Validate SCENE and print the resolved scene, the effects (on/off), where the material values
-    come from, the bed, the time-step limit of every enabled effect and an estimate of cost."""
+    come from, the bed, the scan (tracks, beam-on and scan time, line energy P/v in J/m and for a
+    hatch the area energy density P/(v h_s) in J/cm2), the layers of a build, the time-step limit
+    of every enabled effect and an estimate of cost."""
     from . import stability
     from .effects import REGISTRY
     from .scene import SPECS
