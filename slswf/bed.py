@@ -23,6 +23,7 @@ from .core.geometry import Grid, ray_cast
 from .core.text import fmt
 from .scene import Scene
 
+BED_FILES = ("bed.data", "bed.json", "in.bed.lammps", "log.bed.lammps")  # a bed folder's files, copied into its cases
 BED_ALGORITHM = 2  # bump when the pouring recipe changes: invalidates cached beds
 
 
@@ -263,7 +264,7 @@ def copy_into(bed: BedData, dest: Path) -> None:
     assert bed.folder is not None
     if Path(bed.folder).resolve() == Path(dest).resolve():
         return
-    for name in ("bed.data", "bed.json", "in.bed.lammps", "log.bed.lammps"):
+    for name in BED_FILES:
         src = bed.folder / name
         if src.exists():
             copy_file(src, dest / name)

@@ -11,9 +11,10 @@ import numpy as np
 
 from . import __version__
 from . import bed as bed_mod
+from .bed import BED_FILES
 from . import layered, tracks, vtk_series
 from .analysis import Case
-from .casefolder import SUMMARY, atomic_write, merge_summary, claim, exclusive, failed_summary, read_summary, remove_ours, write_json
+from .casefolder import SUMMARY, atomic_write, merge_summary, remove_layer_folders, claim, exclusive, failed_summary, read_summary, remove_ours, write_json
 from .core.paths import check_path
 from .core.errors import Interrupted, RunError, SceneError
 from .effects import LOSSES, REGISTRY, SOURCES
@@ -65,7 +66,8 @@ def run(scene: Scene, out: Path, bed: bed_mod.BedData | None = None, progress: b
             raise SceneError("layers.count", "a build of several layers runs on one MPI rank")
         check_scene(scene)
         refuse_unsupported(engine_class(engine), scene)
-        return layered.run(scene, out, run_case=run, prepare=prepare, bed=bed, progress=progress, engine=engine)
+        stale = RUN_FILES + [f for e in REGISTRY.values() for f in e.outputs] + list(BED_FILES)  # of a case run there before
+        return layered.run(scene, out, run_case=run, prepare=prepare, bed=bed, progress=progress, engine=engine, stale=stale)
     model, ts = prepared or prepare(scene, bed, progress, engine=engine)
     engine_cls = engine_class(engine)
     refuse_unsupported(engine_cls, scene)
@@ -96,6 +98,7 @@ def run(scene: Scene, out: Path, bed: bed_mod.BedData | None = None, progress: b
                     + [f for e in REGISTRY.values() for f in e.outputs])  # no old "ok" beside new files
         if resume is None:
             remove_checkpoint(out)
+        remove_layer_folders(out)  # a case run into the folder of a build
         vtk_series.remove(out)
         figures = out / "figures"
         if figures.is_symlink():

@@ -76,6 +76,13 @@ def remove_ours(folder: Path, names: list[str]) -> None:
             p.unlink()
 
 
+def remove_layer_folders(folder: Path) -> None:
+    """Remove the layer folders (layer_<k>/, each a case folder of ours) a build left in `folder`."""
+    for p in Path(folder).glob("layer_*"):
+        if p.name[6:].isdigit() and p.is_dir() and not p.is_symlink() and (p / MARKER).is_file():
+            shutil.rmtree(p)
+
+
 def copy_file(src: Path, dest: Path) -> None:
     """Copy by writing a temporary file and renaming it over `dest` (never through a link)."""
     fd, tmp = tempfile.mkstemp(prefix=f".{Path(dest).name}.", dir=Path(dest).parent)

@@ -330,14 +330,21 @@ def check(scene, overrides):
         click.echo(f"# scan: {len(L.tracks)} track{'s' * (len(L.tracks) > 1)}, {L.path_length * 1e3:.4g} mm with the beam on for "
                    f"{L.on_time * 1e3:.4g} ms, {L.scan_time * 1e3:.4g} ms from the first start to the last end")
         energy = f"# energy input: line energy P/v = {L.power / L.speed:.4g} J/m"
-        if L.pattern == "hatch":
+        if L.pattern == "hatch" and len(L.tracks) > 1:
             energy += f", area energy density P/(v h_s) = {L.power / (L.speed * L.hatch_spacing) / 1e4:.4g} J/cm2 (Andrew number)"
         click.echo(energy)
     if s.layers.count > 1:
+        from .layered import check_blade
+
         y = s.layers
+        try:
+            fastest = check_blade(s, model.bed)
+        except SceneError as e:
+            _fail(e)
         click.echo(f"# layers: {y.count}, each {y.thickness * 1e6:.4g} um (the blade's edge that far above the layer below), "
-                   f"spread at {y.recoater_speed:g} m/s, {y.interlayer_time:g} s of cooling between a layer's scan and the next; "
-                   f"each layer is a case of its own (its limits below are the first layer's)")
+                   f"spread at {y.recoater_speed:g} m/s (this bed's contacts take at most {fastest:.3g} m/s), "
+                   f"{y.interlayer_time:g} s of cooling between a layer's scan and the next; each layer is a case of its own "
+                   f"(its limits and cost below are the first layer's)")
     click.echo("# time-step limits")
     click.echo("\n".join("# " + ln for ln in stability.table(ts).splitlines()))
     # measured on the 2-core development machine (README "What accuracy costs"): per step LAMMPS

@@ -22,16 +22,18 @@ import pandas as pd
 
 from . import __version__
 from . import bed as bed_mod
-from . import tracks
+from . import tracks, vtk_series
 from .analysis import Case
-from .casefolder import SUMMARY, atomic_write, claim, exclusive, failed_summary, merge_summary, remove_ours, write_json
+from .casefolder import (SUMMARY, atomic_write, claim, exclusive, failed_summary, merge_summary, remove_layer_folders, remove_ours,
+                         write_json)
 from .core.errors import SceneError
 from .core.figures import save
 from .core.geometry import touching_pairs
 from .core.paths import check_path
 from .core.units import kelvin_to_celsius
 from .effects import LEDGER_TERMS, SIDE_TERMS
-from .engines import build_bed, spread_layer, spread_speed_limit as speed_limit
+from .engines import build_bed, remove_checkpoint, spread_layer, spread_speed_limit as speed_limit
+from .report import FIGURES
 from .scene import Scene, from_dict
 
 BUILD_FILES = ["particles.csv", "ledger.csv", "timeseries.csv", "tracks.csv", "run.json", "scene.toml"]
@@ -51,24 +53,36 @@ def layer_scene(scene: Scene, k: int, contact_radius_ratio: float | None = None)
     return from_dict(d)
 
 
+def check_blade(scene: Scene, bed: bed_mod.BedData) -> float:
+    """The fastest blade the bed's contacts take (m/s); SceneError if the scene's is faster."""
+    fastest = speed_limit(bed)
+    if scene.layers.recoater_speed > fastest:
+        raise SceneError("layers.recoater_speed", f"{scene.layers.recoater_speed:g} m/s: a blade faster than {fastest:.3g} m/s "
+                                                  "drives the powder it meets more than 0.2 radii into it with this bed's contact "
+                                                  "stiffness; lower the speed")
+    return fastest
+
+
 def run(scene: Scene, out: Path, *, run_case: Callable[..., dict], prepare: Callable, bed: bed_mod.BedData | None = None,
-        progress: bool = False, engine: str = "lammps") -> dict:
-    """Run the build into `out` and return its summary (status "failed" with the layer that failed)."""
+        progress: bool = False, engine: str = "lammps", stale: list[str] | None = None) -> dict:
+    """Run the build into `out` and return its summary (status "failed" with the layer that failed).
+    `stale`: the files a single case run into `out` before would have left (removed first)."""
     out = check_path(out, "--out").resolve()
     t0 = time.perf_counter()
     first = layer_scene(scene, 1)
     current = bed or build_bed(first, progress=progress)
     bed_s = time.perf_counter() - t0
     prepared = prepare(first, bed=current, progress=progress, engine=engine)  # refusals before the folder is touched
-    fastest = speed_limit(current)
-    if scene.layers.recoater_speed > fastest:
-        raise SceneError("layers.recoater_speed", f"{scene.layers.recoater_speed:g} m/s: a blade faster than {fastest:.3g} m/s "
-                                                  "drives the powder it meets more than 0.2 radii into it with this bed's contact "
-                                                  "stiffness; lower the speed")
+    check_blade(scene, current)
     chi = None
     claim(out, "case")
     with exclusive(out):
-        remove_ours(out, [SUMMARY] + BUILD_FILES)
+        remove_ours(out, [SUMMARY] + BUILD_FILES + list(stale or []))  # nothing of an earlier run beside the build's files
+        remove_layer_folders(out)
+        remove_checkpoint(out)
+        vtk_series.remove(out)
+        if (out / "figures").is_dir() and not (out / "figures").is_symlink():
+            remove_ours(out / "figures", FIGURES)
         atomic_write(out / "scene.toml", scene.to_toml())
         stages: list[dict] = []
         temperature = None

@@ -121,11 +121,19 @@ def track_table(case) -> pd.DataFrame:
     pairs = touching_pairs(xyz[k >= 0], r[k >= 0])
     kk = k[k >= 0]
     linked = {(min(a, b), max(a, b)) for a, b in zip(kk[pairs[:, 0]], kk[pairs[:, 1]]) if a != b} if len(pairs) else set()
+    led_t, led_max = case.ledger["time_s"].to_numpy(), case.ledger["max_temperature_K"].to_numpy()
+    ons = np.array([starts[g // n] + beam.t_on[g % n] for g in range(len(half))])
     rows = []
     for g in range(len(half)):
         s, j = divmod(g, n)
         p = beam.tracks[j]
+        # the highest temperature of its window (its start to the next track's): the bed's maximum at the
+        # outputs in it, and the peaks (tracked every step) of the particles that peaked in it
+        until = ons[g + 1] if g + 1 < len(ons) else np.inf
+        in_window = (led_t >= ons[g]) & (led_t < until)
         in_band = peak_track == g
+        seen = np.r_[peak[in_band], led_max[in_window]]
+        highest = float(seen.max()) if len(seen) else math.nan
         overlap = math.nan
         if j and half[g] > 0 and half[g - 1] > 0:  # NaN (a track that fused nothing) compares False
             shared = min(half[g - 1] + half[g] - abs(centre[j] - centre[j - 1]), 2 * half[g - 1], 2 * half[g])
@@ -133,9 +141,9 @@ def track_table(case) -> pd.DataFrame:
         rows.append({
             "layer": s + 1, "track": j + 1, "t_on_s": float(starts[s] + beam.t_on[j]), "t_off_s": float(starts[s] + beam.t_off[j]),
             "x0_m": float(p[0, 0]), "y0_m": float(p[0, 1]), "x1_m": float(p[-1, 0]), "y1_m": float(p[-1, 1]),
-            "peak_temperature_K": float(peak[in_band].max()) if in_band.any() else math.nan,
+            "peak_temperature_K": highest,
             "fused_particles": int((k == g).sum()), "width_m": 0.0 if math.isnan(half[g]) else 2 * half[g],
-            "overlap_fraction": overlap, "joined_previous": bool(j and (g - 1, g) in linked),
+            "overlap_fraction": overlap, "joined_previous": (g - 1, g) in linked if j else None,  # none before a layer's first
         })
     return pd.DataFrame(rows, columns=TRACK_COLUMNS)
 
@@ -146,9 +154,10 @@ def summary(table: pd.DataFrame) -> dict:
     each joined the one before."""
     later = table[table["track"] > 1]
     ov = later["overlap_fraction"].to_numpy(float)
+    fused = int(table["fused_particles"].sum()) > 0  # nothing fused: nothing joined or did not
     return {"tracks": int(len(table)),
             "track_overlap_fraction": float(np.mean(ov)) if len(ov) and not np.isnan(ov).any() else None,
-            "tracks_joined": bool(later["joined_previous"].all()) if len(later) else None}
+            "tracks_joined": bool(later["joined_previous"].astype(bool).all()) if len(later) and fused else None}
 
 
 def draw_cross_section(case, table: pd.DataFrame):
@@ -179,9 +188,9 @@ def draw_cross_section(case, table: pd.DataFrame):
     ax.autoscale_view()
     ax.set_aspect("equal")
     later = table[table["track"] > 1]
-    layers = int(table["layer"].max())
+    layers = int(table["layer"].max())  # joined_previous of later tracks: True or False
     ax.set_title(f"fused particles by track{' and layer' if layers > 1 else ''}, seen along the tracks (grey: not fused)\n"
-                 f"bars: fused widths{', layer by layer' if layers > 1 else ''}; {int(later['joined_previous'].sum())} of "
+                 f"bars: fused widths{', layer by layer' if layers > 1 else ''}; {int(later['joined_previous'].astype(bool).sum())} of "
                  f"{len(later)} tracks joined to the one before", fontsize=8)
     ax.set_xlabel("across the tracks (mm)")
     ax.set_ylabel("z (mm)")

@@ -199,6 +199,9 @@ def test_close_tracks_overlap_and_join_far_ones_do_not(tmp_path):
         assert len(table) == 2 and (table["fused_particles"] > 0).all()
         out[spacing] = (summary["fused"], table)
     close, far = out[0.15e-3], out[0.45e-3]
+    for _, table in out.values():  # a track's peak: at least what made its particles fused
+        assert (table["peak_temperature_K"] >= make_scene().material.sintering_temperature).all()
+        assert pd.isna(table["joined_previous"].iloc[0])  # no track before the first
     assert close[0]["track_overlap_fraction"] > 0.2 and close[0]["tracks_joined"] is True
     assert far[0]["track_overlap_fraction"] < close[0]["track_overlap_fraction"]
     assert far[0]["tracks_joined"] is False
@@ -240,4 +243,14 @@ def test_lines_on_the_bed_edges_get_their_width_from_the_inner_side(tmp_path):
     later = table["overlap_fraction"].iloc[1:]
     assert ((later >= 0) & (later <= 1)).all()
     assert summary["fused"]["track_overlap_fraction"] is not None
+
+
+def test_a_scan_that_fuses_nothing_neither_joins_nor_parts_its_tracks(tmp_path):
+    s = make_scene(bed=TRACKS_BED, effects=effects("laser", "conduction"), numerics=TRACK_NUMERICS,
+                   laser={**TRACK_LASER, "power": 0.0, "pattern": "hatch", "hatch_region": [[0.4e-3, 0.3e-3], [1.2e-3, 0.9e-3]],
+                          "hatch_spacing": 0.3e-3})
+    summary, table, _ = _run(s, build(s), tmp_path / "cold")
+    assert summary["fused"]["particles"] == 0 and summary["fused"]["tracks_joined"] is None
+    assert summary["fused"]["track_overlap_fraction"] is None and summary["fused"]["relative_density"] is None
+    np.testing.assert_allclose(table["peak_temperature_K"], s.bed.temperature, rtol=1e-9)  # the bed's maximum: the preheat
 

@@ -132,6 +132,7 @@ def test_a_sweep_of_builds_records_the_interlayer_bonding(tmp_path):
     t = sw.table
     assert list(t["status"]) == ["ok", "ok"]
     assert t["interlayer_bonded_min"].iloc[0] == 0 < t["interlayer_bonded_min"].iloc[1]  # 0.05 W fuses nothing
+    assert t["tracks_joined"].iloc[1] == True and t["tracks_joined"].iloc[0] != True  # noqa: E712 (a column read back from CSV)
     assert (tmp_path / "sw" / "figures" / "track_overlap_vs_energy_density.png").is_file()
 
 
@@ -161,3 +162,25 @@ def test_a_spread_that_fails_leaves_a_failed_build_summary(tmp_path, monkeypatch
     assert summary["status"] == "failed" and summary["error"].startswith("layer 2: spreading or preparing it: RuntimeError")
     on_disk = json.loads((tmp_path / "build" / "summary.json").read_text())
     assert on_disk["status"] == "failed" and [x["layer"] for x in on_disk["layers"]] == [1]
+
+
+def test_a_build_and_a_case_into_each_others_folders_leave_nothing_stale(tmp_path):
+    one = {**BUILD, "layers": {**BUILD["layers"], "count": 1}}
+    folder = tmp_path / "x"
+    assert case.run(make_scene(**one), folder)["status"] == "ok"
+    assert (folder / "dump.lammpstrj").is_file() and (folder / "bed.data").is_file()
+    two = {**BUILD, "layers": {**BUILD["layers"], "count": 2}}
+    assert case.run(make_scene(**two), folder)["status"] == "ok"
+    for name in ("dump.lammpstrj", "in.lammps", "log.lammps", "bed.data", "bed.json"):
+        assert not (folder / name).exists(), name  # the single case's files: not the build's
+    assert (folder / "layer_2" / "summary.json").is_file()
+    assert case.run(make_scene(**one), folder)["status"] == "ok"
+    assert not (folder / "layer_1").exists() and not (folder / "layer_2").exists()
+
+
+def test_check_refuses_a_blade_too_fast_as_run_does():
+    over = ["--set", "layers.count=2", "--set", "layers.recoater_speed=0.9"]
+    res = CliRunner().invoke(main, ["check", *over])
+    assert res.exit_code == 2 and "layers.recoater_speed: 0.9 m/s: a blade faster than" in res.output, res.output
+    res = CliRunner().invoke(main, ["check", "--set", "layers.count=2"])
+    assert res.exit_code == 0 and "this bed's contacts take at most" in res.output

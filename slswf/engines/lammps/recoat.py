@@ -35,8 +35,8 @@ from .mpi import new_lammps, working_directory
 from .pour import pour_parameters
 
 SPREAD_EXCESS = 1.0  # powder brought in, over what fills the previous surface up to the blade's edge at 0.58 solid fraction
-SPREAD_ALGORITHM = 1  # bump when the recipe changes: invalidates cached spreads
-MAX_SETTLE = 5e-3  # s of settling after the blade has passed, at most
+SPREAD_ALGORITHM = 2  # bump when the recipe changes: invalidates cached spreads
+MAX_SETTLE = 5e-3  # s of settling after the blade has passed, at most (its last largest speed is recorded)
 
 
 def mean_surface(scene: Scene, xyz: np.ndarray, r: np.ndarray) -> float:
@@ -140,7 +140,7 @@ def _spread(scene: Scene, previous: bed_mod.BedData, xyz: np.ndarray, held: np.n
     v_rest = 1e-3 * math.sqrt(GRAVITY * float(radii.min()))
     blade_steps = int(math.ceil(travel / lay.recoater_speed / dt))
     chunk = max(1, int(round(5 * params["contact_time"] / dt)))
-    settle_steps, settled = 0, False
+    settle_steps, settled, v_max = 0, False, math.nan
     with working_directory(work):
         lmp = new_lammps(log="log.recoat.lammps")
         try:
@@ -154,7 +154,8 @@ def _spread(scene: Scene, previous: bed_mod.BedData, xyz: np.ndarray, held: np.n
                 x = lmp.numpy.extract_atom("x")[:n]
                 v = lmp.numpy.extract_atom("v")[:n]
                 on_bed = x[:, 0] <= b.length
-                if float(np.sqrt((v[on_bed] ** 2).sum(axis=1)).max()) < v_rest:
+                v_max = float(np.sqrt((v[on_bed] ** 2).sum(axis=1)).max())
+                if v_max < v_rest:
                     settled = True
                     break
             n = lmp.extract_setting("nlocal")
@@ -182,5 +183,6 @@ def _spread(scene: Scene, previous: bed_mod.BedData, xyz: np.ndarray, held: np.n
                        "blade_edge_m": z_blade, "new_particles": int(keep.sum()), "brought_particles": len(r_new),
                        "pushed_off_particles": int((~keep).sum()), "held_particles": int(held.sum()),
                        "max_displacement_below_m": float(moved.max()) if len(moved) else 0.0,
-                       "blade_time_s": blade_steps * dt, "settle_time_s": settle_steps * dt, "settled": settled},
+                       "blade_time_s": blade_steps * dt, "settle_time_s": settle_steps * dt, "settled": settled,
+                       "settle_v_max_m_s": v_max, "settle_v_rest_m_s": v_rest},
             "generation_wall_s": {"placement": t_placed - t_start, "settle": t_end - t_placed, "total": t_end - t_start}}
