@@ -121,19 +121,15 @@ def track_table(case) -> pd.DataFrame:
     pairs = touching_pairs(xyz[k >= 0], r[k >= 0])
     kk = k[k >= 0]
     linked = {(min(a, b), max(a, b)) for a, b in zip(kk[pairs[:, 0]], kk[pairs[:, 1]]) if a != b} if len(pairs) else set()
-    led_t, led_max = case.ledger["time_s"].to_numpy(), case.ledger["max_temperature_K"].to_numpy()
-    ons = np.array([starts[g // n] + beam.t_on[g % n] for g in range(len(half))])
+    heated = local_peak > 0  # a peak at a layer's start is the temperature it started from: never heated since
     rows = []
     for g in range(len(half)):
         s, j = divmod(g, n)
         p = beam.tracks[j]
-        # the highest temperature of its window (its start to the next track's): the bed's maximum at the
-        # outputs in it, and the peaks (tracked every step) of the particles that peaked in it
-        until = ons[g + 1] if g + 1 < len(ons) else np.inf
-        in_window = (led_t >= ons[g]) & (led_t < until)
-        in_band = peak_track == g
-        seen = np.r_[peak[in_band], led_max[in_window]]
-        highest = float(seen.max()) if len(seen) else math.nan
+        # the highest peak (tracked every step) of the particles that peaked in its window, from its start
+        # to the next track's (the bed's hottest moment near the previous track's end is that track's)
+        in_band = (peak_track == g) & heated
+        highest = float(peak[in_band].max()) if in_band.any() else math.nan
         overlap = math.nan
         if j and half[g] > 0 and half[g - 1] > 0:  # NaN (a track that fused nothing) compares False
             shared = min(half[g - 1] + half[g] - abs(centre[j] - centre[j - 1]), 2 * half[g - 1], 2 * half[g])

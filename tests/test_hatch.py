@@ -252,5 +252,5 @@ def test_a_scan_that_fuses_nothing_neither_joins_nor_parts_its_tracks(tmp_path):
     summary, table, _ = _run(s, build(s), tmp_path / "cold")
     assert summary["fused"]["particles"] == 0 and summary["fused"]["tracks_joined"] is None
     assert summary["fused"]["track_overlap_fraction"] is None and summary["fused"]["relative_density"] is None
-    np.testing.assert_allclose(table["peak_temperature_K"], s.bed.temperature, rtol=1e-9)  # the bed's maximum: the preheat
+    assert table["peak_temperature_K"].isna().all()  # no particle was heated: no track's peak
 
