@@ -113,6 +113,12 @@ class Case:
         return DiscStamps(self.grid, self.xyz, self.radius)
 
     @cached_property
+    def track_assignment(self):
+        """The scan and the track that fused each particle (slswf/tracks.py track_of): computed once
+        for particles.csv, tracks.csv and the cross-section."""
+        return track_of(self)
+
+    @cached_property
     def tracks(self) -> pd.DataFrame:
         """tracks.csv: each track of the scan, what it fused and how it joined the one before
         (slswf/tracks.py)."""
@@ -138,7 +144,7 @@ class Case:
     def add_effect_columns(self) -> None:
         """Append the layer and track that fused each particle (fused_by_layer, fused_by_track, from
         1; 0: not fused) and the enabled effects' per-particle columns to particles.csv."""
-        beam, k = track_of(self)
+        beam, k = self.track_assignment
         n = len(beam.tracks)
         extra: dict[str, np.ndarray] = {"fused_by_layer": np.where(k >= 0, k // n + 1, 0), "fused_by_track": np.where(k >= 0, k % n + 1, 0)}
         for e in self.effects:

@@ -92,7 +92,7 @@ def track_of(case) -> tuple[BeamPath, np.ndarray]:
 
 def track_table(case) -> pd.DataFrame:
     """tracks.csv: one row per track of the scan, layer by layer."""
-    beam, k = track_of(case)
+    beam, k = case.track_assignment
     starts = np.asarray(stages(case))
     xyz, r = case.xyz, case.radius
     peak = case.particles["peak_temperature_K"].to_numpy()
@@ -161,7 +161,7 @@ def draw_cross_section(case, table: pd.DataFrame):
     track that fused them, the lines' positions and their fused widths marked (several tracks only)."""
     if len(table) < 2:
         return None
-    beam, k = track_of(case)
+    beam, k = case.track_assignment
     _, nrm = _frame(beam.tracks[0])
     xyz, r = case.xyz, case.radius
     across, z = xyz[:, :2] @ nrm * 1e3, xyz[:, 2] * 1e3
