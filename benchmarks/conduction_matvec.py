@@ -2,6 +2,13 @@
 five thermal effects, frozen lattice bed, as in throughput.py) per step, against the conduction of
 the same contact list as one scipy.sparse matrix-vector product per step, in the same process.
 
+The step is measured in steady state: the wall time of a run of 3 x STEPS steps less that of STEPS
+steps (same bed, beam on throughout), over 2 x STEPS, so LAMMPS' setup and the first callback's
+set-up work do not count. Both ways of conducting heat on a frozen bed are measured:
+`numerics.frozen_contacts = "slswf"` (the default: the callback's sparse product over the fixed
+contacts, pair zero, no wall) and "lammps" (pair granular and wall/gran compute the contacts'
+forces and heat every step, as slswf 0.1 did).
+
     python benchmarks/conduction_matvec.py [SIZES ...]   (default 10000 100000)"""
 from __future__ import annotations
 
@@ -31,6 +38,25 @@ def matvec_ms(model, repeats: int = 200) -> tuple[float, int]:
     return 1e3 * (time.perf_counter() - t0) / repeats, len(i)
 
 
+def lengthened(s, k: int):
+    """The scene with its scan k times longer in steps: the beam k times slower, the same step."""
+    return s.model_copy(update={"laser": s.laser.model_copy(update={"speed": s.laser.speed / k}),
+                                "numerics": s.numerics.model_copy(update={"output_interval": s.numerics.output_interval * k})})
+
+
+def step_ms(s, b, out, name) -> float:
+    """Steady-state engine ms per step of scene s (see the module's docstring)."""
+    walls = []
+    for k in (1, 3):
+        sk = lengthened(s, k)
+        prep = case.prepare(sk, bed=b)
+        summ = case.run(sk, out / f"{name}-{k}", bed=b, prepared=prep)
+        assert summ["status"] == "ok", summ["error"]
+        walls.append((summ["wall_time_s"], summ["steps"]))
+    (w1, n1), (w3, n3) = walls
+    return 1e3 * (w3 - w1) / (n3 - n1)
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("sizes", nargs="*", type=int, default=[10_000, 100_000])
@@ -39,16 +65,17 @@ def main(argv=None):
     rows = []
     for n in a.sizes:
         s, b = lattice_case(n, OUT)
-        model, ts = case.prepare(s, bed=b)
-        case.run(s, OUT / f"matvec-warm-{n}", bed=b, prepared=(model, ts))  # the first LAMMPS instance pays its loading
-        summ = case.run(s, OUT / f"matvec-{n}", bed=b, prepared=(model, ts))
-        engine_ms = 1e3 * summ["wall_time_s"] / summ["steps"]
+        pair = s.model_copy(update={"numerics": s.numerics.model_copy(update={"frozen_contacts": "lammps"})})
+        case.run(s, OUT / f"matvec-warm-{n}", bed=b)  # the first LAMMPS instance pays its loading
+        fast = step_ms(s, b, OUT, f"matvec-slswf-{n}")
+        slow = step_ms(pair, b, OUT, f"matvec-pair-{n}")
+        model, _ = case.prepare(s, bed=b)
         mv, contacts = matvec_ms(model)
-        rows.append({"particles": b.n, "contacts": contacts, "steps": summ["steps"], "engine_ms_per_step": engine_ms,
-                     "matvec_ms": mv, "ratio": engine_ms / mv,
-                     "engine_particle_steps_per_s": b.n / (engine_ms / 1e3), "matvec_contact_steps_per_s": contacts / (mv / 1e3)})
+        rows.append({"particles": b.n, "contacts": contacts, "step_ms_slswf": fast, "step_ms_pair_granular": slow,
+                     "matvec_ms": mv, "ratio_slswf": fast / mv, "ratio_pair_granular": slow / mv,
+                     "particle_steps_per_s": b.n / (fast / 1e3), "matvec_contact_steps_per_s": contacts / (mv / 1e3)})
         echo(table(rows[-1:], list(rows[-1])))
-    echo(f"thermal step (all five effects, {STEPS} steps) against a scipy.sparse conduction matvec on the same contacts")
+    echo(f"thermal step (all five effects, steady state) against a scipy.sparse conduction matvec on the same contacts")
     echo(table(rows, list(rows[0])))
 
 

@@ -21,10 +21,13 @@ def effects_block(model: Model) -> str:
     effs = model.effects
     law = contact_law(model)
     parts: list[str] = []
-    if any(e.uses_contacts for e in effs):
+    if model.contacts_in_callback:  # a frozen bed: the callback conducts; LAMMPS keeps the ghosts
+        if any(e.uses_contacts for e in effs):
+            parts.append(fragment("contact_frozen", cutoff=fmt(2.0 * float(model.bed.radius.max()))))
+    elif any(e.uses_contacts for e in effs):
         heat = "".join(e.pair_heat(model) for e in effs)
         parts.append(fragment("contact", heat=heat, **law))
-    if any(e.uses_plate_wall for e in effs):
+    if any(e.uses_plate_wall for e in effs) and not model.contacts_in_callback:
         heat = "".join(e.wall_heat(model) for e in effs)
         temp = f" temperature {fmt(model.scene.environment.plate_temperature)}" if heat else ""
         parts.append(fragment("wall", heat=heat, temperature=temp, **law))

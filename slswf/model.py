@@ -62,6 +62,13 @@ class Model:
         return not any(e.moves_atoms for e in self.effects)
 
     @property
+    def contacts_in_callback(self) -> bool:
+        """On a frozen bed (numerics.frozen_contacts = "slswf", the default) slswf's per-step callback
+        conducts heat over the bed's fixed contacts and to the plate; LAMMPS then computes no contact
+        forces (pair zero keeps the ghost atoms, no plate wall)."""
+        return self.frozen and self.scene.numerics.frozen_contacts == "slswf"
+
+    @property
     def atom_style(self) -> str:
         styles = {e.atom_style for e in self.effects if e.atom_style}
         if len(styles) > 1:

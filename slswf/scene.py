@@ -216,6 +216,10 @@ class NumericsBase(_Model):
     # seconds of wall time between checkpoints (0: after every output; none: only when a signal
     # asks, SIGUSR1 or SIGTERM); a rerun of a stopped case continues from its last checkpoint
     checkpoint_interval: Optional[Time] = None
+    # on a frozen bed, who conducts heat over the fixed contacts and to the plate: "slswf" (the
+    # per-step callback, one sparse product over the bed's contact list; LAMMPS computes no contact
+    # forces) or "lammps" (pair granular and fix wall/gran, as on a moving bed: the cross-check)
+    frozen_contacts: Literal["slswf", "lammps"] = "slswf"
 
 
 class LayersBase(_Model):

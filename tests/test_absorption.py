@@ -187,3 +187,25 @@ def test_absorption_a_moving_bed_is_seen_anew_each_output(mode):
     work(Gathers(np.asarray(xyz)[::-1].copy()), 1e-4)  # the two particles swap places
     after = src.absorbed(0.0, 1e-5, 0.5e-5)
     assert after[1] == pytest.approx(before[0], rel=1e-9) and after[0] < 1e-6 * after[1]
+
+
+def test_surface_split_of_a_separable_beam_is_the_pixel_sum(poured):
+    """The run-length split (one product per run of one owner along a pixel row) gives what the
+    pixel-by-pixel split gives for q = outer(gx, gy), shadowing included, also for windows cut by
+    the bed's edges."""
+    s = make_scene(bed={"length": 0.8e-3, "width": 0.6e-3, "thickness": 0.3e-3},
+                   laser={"path": [[0.65e-3, 0.3e-3], [0.15e-3, 0.3e-3]], "radius": 100e-6})
+    m = Model(s, poured)
+    surf = SurfaceExposure(m.owner, A, poured.n)
+    g = m.grid
+    rng = np.random.default_rng(3)
+    boxes = [(0, g.nx, 0, g.ny), (0, 7, g.ny - 9, g.ny), (g.nx // 3, g.nx // 2, 2, g.ny // 2)]
+    lit = []
+    for i0, i1, j0, j1 in boxes:
+        gx, gy = rng.uniform(0.1, 1.0, i1 - i0), rng.uniform(0.1, 1.0, j1 - j0)
+        a_px, t_px, r_px = surf.split(i0, i1, j0, j1, np.outer(gx, gy))
+        a_rl, t_rl, r_rl = surf.split_separable(i0, i1, j0, j1, gx, gy)
+        np.testing.assert_allclose(a_rl, a_px, rtol=1e-12, atol=1e-14 * a_px.max())
+        assert t_rl == pytest.approx(t_px, rel=1e-11) and r_rl == pytest.approx(r_px, rel=1e-12)
+        lit.append(a_px.sum() > 0)
+    assert lit[0] and lit[2]  # the corner window may see only the plate

@@ -95,6 +95,20 @@ def test_only_the_fragments_of_enabled_effects():
     assert "pair_style" not in text and "wall/gran" not in text and "convection" not in text
 
 
+def test_frozen_bed_deck_computes_no_contact_forces():
+    """A frozen bed: pair zero (ghost atoms within the largest diameter) and no plate wall, slswf's
+    callback conducts; numerics.frozen_contacts = "lammps" gives pair granular with heat and the wall."""
+    m = Model(small(), lattice_bed(small()))
+    text = deck_for(small())
+    assert f"pair_style      zero {fmt(2 * float(m.bed.radius.max()))}" in text and "pair_coeff      * *" in text
+    commands = [ln for ln in text.splitlines() if not ln.startswith("#")]
+    assert not any("granular" in ln or "wall/gran" in ln or "heat radius" in ln for ln in commands)
+    text = deck_for(small(numerics={"frozen_contacts": "lammps"}))
+    assert "pair_style      granular" in text and "pair_style      zero" not in text
+    assert any(ln.startswith("pair_coeff") and "heat radius" in ln for ln in text.splitlines())
+    assert any(ln.startswith("fix             plate all wall/gran") and "heat radius" in ln for ln in text.splitlines())
+
+
 def test_mechanics_deck_integrates_and_rebuilds_neighbours():
     text = deck_for(small(effects=effects("conduction", "mechanics")))
     assert "fix             integrate all nve/sphere" in text and "fix             gravity" in text

@@ -52,8 +52,28 @@ def test_conduction_two_spheres():
     assert m.contact_conductance == pytest.approx([H], rel=1e-12)
     np.testing.assert_allclose(e.conductance(m, context(m)), [H, H], rtol=1e-12)
     assert only_limit(e, m) == pytest.approx(sphere_capacity(R, mat.density, mat.specific_heat) / H, rel=1e-12)
-    assert e.ledger_term is None and e.law(m) is None  # internal: its heat sums to zero
-    assert f"heat radius {m.k_contact!r}" in e.pair_heat(m)
+    assert e.ledger_term is None  # internal: its heat sums to zero
+    # a frozen bed: slswf's callback conducts, H (T_j - T_i) into each sphere, and LAMMPS' pair has no heat
+    np.testing.assert_allclose(e.law(m)(state(m, [500.0, 450.0])), [H * -50.0, H * 50.0], rtol=1e-12)
+    assert e.pair_heat(m) == ""
+    m = model_of(m.bed.xyz, [R, R], "conduction", numerics={"frozen_contacts": "lammps"})
+    assert e.law(m) is None and f"heat radius {m.k_contact!r}" in e.pair_heat(m)
+
+
+def test_contact_heat_on_a_rank_reads_its_ghost_copies():
+    """Three spheres in a row, the middle one on this rank, its neighbours ghost copies (listed after
+    it, one of them twice as a periodic image would be): the rank's own row only, whole."""
+    delta = 1e-6
+    xyz = [[0.1e-3 + k * (2 * R - delta), 0.2e-3, 0.1e-3] for k in range(3)]
+    m = model_of(xyz, [R] * 3, "conduction")
+    H = float(m.contact_conductance[0])
+    law = REGISTRY["conduction"].law(m)
+    s = StepState(rows=np.array([1]), temperature=np.array([450.0]), heatflow=np.zeros(1), t=0.0, t_mid=0.0, dt=1e-5,
+                  reach_rows=np.array([1, 0, 2, 0]), reach_temperature=np.array([450.0, 500.0, 430.0, 500.0]))
+    np.testing.assert_allclose(law(s), [H * (50.0 - 20.0)], rtol=1e-12)
+    s.reach_rows, s.reach_temperature = np.array([1, 0]), np.array([450.0, 500.0])  # particle 3 missing
+    with pytest.raises(RuntimeError, match="particle 3, in contact with particle 2"):
+        law(s)
 
 
 def test_laser_single_particle_under_the_beam():
@@ -114,8 +134,9 @@ def test_plate_rate_limit_and_native_heat():
     q = e.law(m)(state(m, [500.0, 500.0]))
     np.testing.assert_allclose(q, [G * (400.0 - 500.0), 0.0], rtol=1e-12)
     assert only_limit(e, m) == pytest.approx(sphere_capacity(R, mat.density, mat.specific_heat) / G, rel=1e-12)
-    assert e.native_heat and e.ledger_term in LOSSES  # LAMMPS' wall applies it; the law feeds the ledger
-    assert f"heat radius {m.k_plate!r}" in e.wall_heat(m)
+    assert not e.native(m) and e.wall_heat(m) == "" and e.ledger_term in LOSSES  # frozen: the law applies it
+    m = model_of(m.bed.xyz, [R, R], "plate", environment={"plate_temperature": 400.0}, numerics={"frozen_contacts": "lammps"})
+    assert e.native(m) and f"heat radius {m.k_plate!r}" in e.wall_heat(m)  # LAMMPS' wall applies it; the law feeds the ledger
 
 
 def test_mechanics_contact_time_limit():

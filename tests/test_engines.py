@@ -35,7 +35,7 @@ def test_cell_list_finds_the_same_contacts_as_a_kd_tree():
 def small_scene(**kw):
     return make_scene(bed={"length": 1.0e-3, "width": 0.6e-3, "thickness": 0.25e-3},
                       laser={"path": [[0.85e-3, 0.3e-3], [0.15e-3, 0.3e-3]], "radius": 100e-6},
-                      numerics={"cooldown": 1e-3}, **kw)
+                      numerics={"cooldown": 1e-3, **kw.pop("numerics", {})}, **kw)
 
 
 def both(tmp_path, engine, scene=None, bed=None):
@@ -126,3 +126,26 @@ def test_compare_command_writes_table_and_figure(tmp_path):
     assert (tmp_path / "compare.png").exists()
     res = CliRunner().invoke(main, ["compare", "--engines", "lammps,abaqus"])
     assert res.exit_code == 2 and "--engines" in res.stderr
+
+
+@pytest.mark.parametrize("extra", [{}, {"effects": effects("conduction", "laser", "convection", "radiation", "plate", "melting")}],
+                         ids=["five-effects", "melting"])
+def test_frozen_bed_contact_kernel_gives_the_answers_of_pair_granular(tmp_path, extra):
+    """On a frozen bed slswf's callback conducts over the fixed contact list and to the plate
+    (numerics.frozen_contacts = "slswf", the default); LAMMPS' pair granular and wall/gran (the
+    same H_ij = 2 k a_ij from the same overlaps) must give the same run to round-off."""
+    s_fast = small_scene(**extra)
+    s_pair = small_scene(numerics={"frozen_contacts": "lammps"}, **extra)
+    prep = case.prepare(s_fast)
+    a = case.run(s_fast, tmp_path / "slswf", prepared=prep)
+    b = case.run(s_pair, tmp_path / "pair", prepared=case.prepare(s_pair, bed=prep[0].bed))
+    assert a["status"] == "ok" and b["status"] == "ok", (a.get("error"), b.get("error"))
+    assert "pair_style      zero" in (tmp_path / "slswf" / "in.lammps").read_text()
+    assert "pair_style      granular" in (tmp_path / "pair" / "in.lammps").read_text()
+    assert a["peak_temperature_K"] == pytest.approx(b["peak_temperature_K"], rel=1e-10)
+    assert a["fused"]["particles"] == b["fused"]["particles"]
+    pa, pb = pd.read_csv(tmp_path / "slswf" / "particles.csv"), pd.read_csv(tmp_path / "pair" / "particles.csv")
+    for col in ("peak_temperature_K", "final_temperature_K"):
+        np.testing.assert_allclose(pa[col], pb[col], rtol=1e-10)
+    for k in ("laser_absorbed_J", "convection_J", "radiation_J", "plate_J", "stored_J"):
+        assert a["energy"][k] == pytest.approx(b["energy"][k], rel=1e-9, abs=1e-15)

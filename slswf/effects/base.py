@@ -54,6 +54,10 @@ class StepState:
     xyz: np.ndarray | None = None  # positions (m), where the engine moves the particles
     props: Mapping[str, np.ndarray] = field(default_factory=dict)
     extra: dict[str, float] = field(default_factory=dict)  # side rates (W) reported for the record, not the balance
+    # the particles a contact of this rank's can reach: its own first, then its copies of other
+    # ranks' neighbours (ghost atoms), with their temperatures; None: `rows` and `temperature` alone
+    reach_rows: np.ndarray | None = None
+    reach_temperature: np.ndarray | None = None
 
 
 Law = Callable[[StepState], np.ndarray]  # heat rate (W) into each of the state's particles
@@ -182,6 +186,10 @@ class Effect:
 
     def law(self, model: "Model") -> Law | None:
         return None
+
+    def native(self, model: "Model") -> bool:
+        """The deck applies this effect's heat itself (the law only feeds the ledger)."""
+        return self.native_heat
 
     def storage(self, model: "Model") -> Storage | None:
         return None

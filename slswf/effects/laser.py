@@ -42,6 +42,18 @@ class SurfaceExposure:
 
     def __init__(self, owner: np.ndarray, absorptivity: float, n: int):
         self.owner, self.a, self.n = owner, absorptivity, n
+        # the map as runs of one owner along each pixel row: a particle's disc is a few runs, so a
+        # separable beam needs one product per run instead of one per pixel (split_separable)
+        nx, ny = owner.shape
+        start = np.ones((nx, ny), dtype=bool)
+        start[:, 1:] = owner[:, 1:] != owner[:, :-1]
+        ix, j0 = np.nonzero(start)
+        j1 = np.r_[j0[1:], ny]
+        j1[np.r_[ix[1:] != ix[:-1], True]] = ny  # a row's last run ends at the row's end
+        who = owner[ix, j0]
+        lit = who >= 0
+        self.run_ix, self.run_j0, self.run_j1, self.run_owner = ix[lit], j0[lit], j1[lit], who[lit]
+        self.row_runs = np.searchsorted(self.run_ix, np.arange(nx + 1))  # runs of row i: row_runs[i]:row_runs[i + 1]
 
     def split(self, i0: int, i1: int, j0: int, j1: int, q: np.ndarray) -> tuple[np.ndarray, float, float]:
         """(W absorbed by each particle, W transmitted to the plate, W reflected) of the pixel
@@ -50,6 +62,18 @@ class SurfaceExposure:
         lit = own >= 0
         hit = q[lit]
         return self.a * np.bincount(own[lit], weights=hit, minlength=self.n), float(q[~lit].sum()), (1.0 - self.a) * float(hit.sum())
+
+    def split_separable(self, i0: int, i1: int, j0: int, j1: int, gx: np.ndarray, gy: np.ndarray) -> tuple[np.ndarray, float, float]:
+        """`split` of the pixel powers q = outer(gx, gy) (the Gaussian is separable): each run of one
+        owner along a row takes gx[row] x (the sum of gy over the run), from a running sum of gy."""
+        k = slice(self.row_runs[i0], self.row_runs[i1])
+        cum = np.r_[0.0, np.cumsum(gy)]
+        lo = np.clip(self.run_j0[k], j0, j1) - j0
+        hi = np.clip(self.run_j1[k], j0, j1) - j0
+        w = gx[self.run_ix[k] - i0] * (cum[hi] - cum[lo])
+        hit = float(w.sum())
+        return (self.a * np.bincount(self.run_owner[k], weights=w, minlength=self.n), float(gx.sum()) * float(cum[-1]) - hit,
+                (1.0 - self.a) * hit)
 
 
 class VolumetricExposure:
@@ -94,6 +118,9 @@ class VolumetricExposure:
         absorbed = np.bincount(self.particle[e], weights=self.weight[e] * qe, minlength=self.n)
         return absorbed, float(np.sum(self.transmit[i0:i1, j0:j1] * q)), float(np.sum(self.reflect[i0:i1, j0:j1] * q))
 
+    def split_separable(self, i0: int, i1: int, j0: int, j1: int, gx: np.ndarray, gy: np.ndarray) -> tuple[np.ndarray, float, float]:
+        return self.split(i0, i1, j0, j1, np.outer(gx, gy))
+
 
 def exposure(model, xyz: np.ndarray | None = None):
     """The scene's exposure model on the bed (or on the particles at `xyz`, for a moving bed)."""
@@ -127,15 +154,21 @@ class LaserSource:
         self.exposure = exposure(self.model, xyz)
 
     def window(self, t: float):
+        """(box, pixel powers W) of the beam at time t over the pixels within its reach."""
+        box, gx, gy = self.factors(t)
+        return box, np.outer(gx, gy)
+
+    def factors(self, t: float):
+        """(box, gx, gy): the window's pixel powers are outer(gx, gy)."""
         bx, by = self.path.position(t)
         i0, i1 = max(0, int((bx - self.reach) / self.h)), min(self.nx, int(math.ceil((bx + self.reach) / self.h)))
         j0, j1 = max(0, int((by - self.reach) / self.h)), min(self.ny, int(math.ceil((by + self.reach) / self.h)))
         dx = (np.arange(i0, i1) + 0.5) * self.h - bx
         dy = (np.arange(j0, j1) + 0.5) * self.h - by
-        # the Gaussian is separable: two short exp() rows, one outer product
+        # the Gaussian is separable: two short exp() rows
         gx = gaussian_flux(dx**2, self.power, self.radius) * self.h**2
         gy = np.exp(-2.0 * dy**2 / self.radius**2)
-        return (i0, i1, j0, j1), np.outer(gx, gy)
+        return (i0, i1, j0, j1), gx, gy
 
     def absorbed(self, t0: float, t1: float, t_mid: float) -> np.ndarray:
         """Mean W absorbed by each particle over the step [t0, t1]; sets `transmitted` (mean W that
@@ -146,14 +179,14 @@ class LaserSource:
         if self.power == 0.0:
             return absorbed
         for on, t in self.path.pieces(t0, t1, t_mid):  # one piece, but for a step across a short jump
-            box, q = self.window(t)
+            box, gx, gy = self.factors(t)
             if on != 1.0:
-                q = q * on
-            part, transmitted, reflected = self.exposure.split(*box, q)
+                gx = gx * on
+            part, transmitted, reflected = self.exposure.split_separable(*box, gx, gy)
             absorbed += part
             self.transmitted += transmitted
             self.reflected += reflected
-            self.outside += max(self.power * on - float(q.sum()), 0.0)  # the part of the beam beyond the bed's edges
+            self.outside += max(self.power * on - float(gx.sum()) * float(gy.sum()), 0.0)  # the beam beyond the bed's edges
         return absorbed
 
 

@@ -1,5 +1,7 @@
-"""Conduction to the build plate (seed paper eq. 9), done by LAMMPS `fix wall/gran ... heat radius`:
-q_i = lambda_i (T_w - T_i), lambda_i = 2 k a_i; the law here feeds the ledger."""
+"""Conduction to the build plate (seed paper eq. 9): q_i = lambda_i (T_w - T_i), lambda_i = 2 k a_i. On a
+moving bed LAMMPS applies it (`fix wall/gran ... heat radius`) and the law here only feeds the
+ledger; on a frozen bed the law applies it (the overlaps the bed was made with) and no wall is
+defined."""
 from __future__ import annotations
 
 import numpy as np
@@ -27,11 +29,16 @@ class Plate(Effect):
     ledger_loss = True
     native_heat = True
 
+    def native(self, model) -> bool:
+        return not model.contacts_in_callback
+
     def wall_heat(self, model) -> str:
-        return f" heat radius {fmt(model.k_plate)}"
+        return "" if model.contacts_in_callback else f" heat radius {fmt(model.k_plate)}"
 
     def fragment(self, model) -> str:
-        return fragment("plate", k_plate=f"{model.k_plate:.6g}", t_plate=f"{model.scene.environment.plate_temperature:g}")
+        how = ("Applied every step by slswf's callback (fix slswf) with the bed's overlaps." if model.contacts_in_callback
+               else "Applied by LAMMPS fix wall/gran (below).")
+        return fragment("plate", k_plate=f"{model.k_plate:.6g}", t_plate=f"{model.scene.environment.plate_temperature:g}", how=how)
 
     def conductance(self, model, ctx) -> np.ndarray:
         return model.plate_conductance

@@ -54,13 +54,19 @@ class Guard:
         self.ceiling = model.scene.numerics.max_temperature
         self.dt = dt
 
-    def flag(self, temperature: np.ndarray, bad: np.ndarray) -> None:
-        """Mark impossible temperatures with a code (in place)."""
+    def flag(self, temperature: np.ndarray, bad: np.ndarray) -> bool:
+        """Mark impossible temperatures with a code (in place); True when any is."""
+        if not len(temperature):
+            return False
+        lo, hi = float(temperature.min()), float(temperature.max())  # NaN: both NaN, and every test below fails
+        if lo >= self.low - self.tol and hi <= min(self.ceiling, self.high + self.tol):
+            return False  # the usual step: two reductions instead of four masks
         bad[~np.isfinite(temperature)] = BAD_NONFINITE
         with np.errstate(invalid="ignore"):
             bad[temperature < self.low - self.tol] = BAD_LOW
             bad[temperature > self.ceiling] = BAD_CEILING
             bad[temperature > self.high + self.tol] = BAD_HIGH
+        return True
 
     def codes(self, temperature: np.ndarray) -> np.ndarray:
         bad = np.zeros(len(temperature))

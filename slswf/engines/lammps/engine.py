@@ -4,7 +4,9 @@ on several (launched with mpiexec/srun; every rank runs this same code).
 The deck is run in segments of the output interval. One `fix external` callback per step (fix
 slswf, defined after every fix that adds heat) extracts the state once and runs the enabled
 effects' laws on this rank's atoms: the heat LAMMPS cannot express per particle (laser exposure,
-convection and radiation over each particle's visible area) enters LAMMPS' heat-flow array before
+convection and radiation over each particle's visible area; on a frozen bed also the conduction
+over the bed's fixed contacts, read from this rank's atoms and its ghost copies of its neighbours,
+and to the plate, so that LAMMPS computes no contact forces) enters LAMMPS' heat-flow array before
 `fix heat/flow` integrates it; an effect's storage model (melting) may then rewrite it; the
 tracker records peaks and fused times, the guard flags impossible temperatures, and each ledger
 term accumulates. Bookkeeping lives in per-atom properties, so LAMMPS reduces it over ranks and
@@ -47,7 +49,8 @@ class LammpsEngine:
         self.terms = ledger_terms(model)
         self.props = list(TRACKED) + self.terms + effect_properties(model)
         laws = [(e, e.law(model)) for e in model.effects]
-        self.laws = [(law, e.ledger_term, e.native_heat) for e, law in laws if law is not None]
+        self.laws = [(law, e.ledger_term, e.native(model)) for e, law in laws if law is not None]
+        self.reach = model.contacts_in_callback  # the conduction law reads the ghost copies' temperatures
         storages = [s for s in (e.storage(model) for e in model.effects) if s is not None]
         if len(storages) > 1:
             raise ValueError("more than one enabled effect defines how heat is stored")
@@ -60,6 +63,7 @@ class LammpsEngine:
         self._stack = ExitStack()
         self._last_step = 0
         self._views: tuple | None = None
+        self._flagged = False  # the guard flagged a particle of this rank (its codes are in d_bad)
         self._lammps_version: str | None = None
 
     @classmethod
@@ -105,15 +109,18 @@ class LammpsEngine:
         the heat-flow array's address and the atom count; when atoms move they are taken anew."""
         ex = self.lmp.numpy.extract_atom
         hf = ex("heatflow")
-        key = (nlocal, hf.ctypes.data)
+        nall = nlocal + (self.lmp.extract_setting("nghost") if self.reach else 0)
+        key = (nlocal, nall, hf.ctypes.data)
         if self._views is None or self.moving or self._views[0] != key:
             rows = np.asarray(tag[:nlocal], dtype=np.int64) - 1
             props = {p: ex(f"d_{p}")[:nlocal] for p in self.props}
             xyz = ex("x")[:nlocal] if self.moving else None
-            self._views = (key, rows, ex("temperature")[:nlocal], hf[:nlocal], ex("rmass")[:nlocal], xyz, props)
-        _, rows, temp, hf_local, mass, xyz, props = self._views
+            temp_all = ex("temperature", nelem=nall)
+            reach = (np.asarray(ex("id", nelem=nall), dtype=np.int64) - 1, temp_all) if self.reach else (None, None)
+            self._views = (key, rows, temp_all[:nlocal], hf[:nlocal], ex("rmass")[:nlocal], xyz, props, reach)
+        _, rows, temp, hf_local, mass, xyz, props, (reach_rows, reach_temp) = self._views
         return StepState(rows=rows, temperature=temp, heatflow=hf_local, t=0.0, t_mid=0.0, dt=self.ts.dt, mass=mass, xyz=xyz,
-                         props=props)
+                         props=props, reach_rows=reach_rows, reach_temperature=reach_temp)
 
     def _callback(self, caller, step, nlocal, tag, x, f):
         s = self._state(nlocal, tag)
@@ -125,13 +132,18 @@ class LammpsEngine:
         if fresh:
             self._last_step = step
             p = s.props
-            self.guard.flag(s.temperature, p["bad"])
+            bad = self.guard.flag(s.temperature, p["bad"])
+            if self.ranks > 1:  # fix halt stops the run on every rank alike
+                bad = not all_agree(not bad)
+            if bad:
+                self._flagged = True
+                self.lmp.set_internal_variable("slswf_halt", 1.0)
             self.tracker.observe(s.temperature, s.t, p["tpeak"], p["tpeak_time"], p["tfused"])
         for law, term, native in self.laws:
             q = law(s)
             if not native:
                 s.heatflow += q
-            if fresh:
+            if fresh and term is not None:
                 s.props[term][:] += q * self.ts.dt
         if fresh:
             for k, w in s.extra.items():
@@ -225,7 +237,7 @@ class LammpsEngine:
 
     def _check(self) -> None:
         """Raise the guard's error if any particle was flagged (collective: every rank takes part)."""
-        if self.lmp.extract_compute("bad", 0, 0) <= 0:
+        if all_agree(not self._flagged):
             return
         self.guard.raise_first(self.gather("d_bad"), self.gather("temperature"), self.step * self.ts.dt)
 
@@ -255,7 +267,7 @@ class LammpsEngine:
         self._views = None
         s = self._state(nlocal, lmp.numpy.extract_atom("id"))
         p = s.props
-        self.guard.flag(s.temperature, p["bad"])
+        self._flagged |= self.guard.flag(s.temperature, p["bad"])
         self.tracker.observe(s.temperature, self.step * self.ts.dt, p["tpeak"], p["tpeak_time"], p["tfused"])
         self._check()
         own = effect_properties(self.model)
