@@ -13,11 +13,12 @@ OUT = Path(__file__).resolve().parent / "out"
 def run_with_step(scene, dt: float, out: Path, bed=None) -> dict:
     """Run a case at an explicit step, bypassing the stability refusal (to measure what an unsafe
     step costs in accuracy). Never do this outside a benchmark."""
-    from slswf import case
+    from slswf import case, stability
     from slswf.stability import Timestep
 
     model, ts = case.prepare(scene.model_copy(update={"numerics": scene.numerics.model_copy(update={"timestep": "auto"})}), bed=bed)
-    n_out = max(1, round(scene.numerics.output_interval / dt))
+    interval = scene.numerics.output_interval
+    n_out = stability.auto_steps_per_output(scene.total_time, dt) if interval == "auto" else max(1, round(interval / dt))
     steps = n_out * math.ceil(scene.total_time / (n_out * dt) - 1e-9)
     forced = Timestep(dt=dt, steps_per_output=n_out, steps=steps, limits=ts.limits, binding=ts.binding)
     return case.run(scene, out, prepared=(model, forced))

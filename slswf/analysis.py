@@ -18,6 +18,7 @@ from scipy.sparse.csgraph import connected_components
 
 from . import scene as scene_mod
 from .casefolder import atomic_write
+from .core.csvtext import csv_text
 from .core.geometry import DiscStamps, Grid, disc_union_area, touching_pairs, voronoi_solid_fraction  # noqa: F401 (Grid: the type of Case.grid)
 from .core.scan import BeamPath
 from .effects import LEDGER_TERMS, LOSSES, SIDE_TERMS, SOURCES, enabled, fusion_temperature
@@ -152,7 +153,7 @@ class Case:
         if extra:
             for k, v in extra.items():
                 self.particles[k] = v
-            atomic_write(self.folder / "particles.csv", self.particles.to_csv(index=False, float_format="%.10g"))
+            atomic_write(self.folder / "particles.csv", csv_text(self.particles))
 
     def timeseries(self) -> pd.DataFrame:
         path = BeamPath(self.scene.laser)

@@ -24,7 +24,7 @@ def ladder(scene_path, overrides: list[str], vary: str | None) -> tuple[str, lis
     if vary is None:
         s = scene_mod.load(scene_path, overrides)
         _, ts = case.prepare(s)
-        lim = ts.binding.dt_max if ts.binding else s.numerics.output_interval
+        lim = ts.binding.dt_max if ts.binding else ts.output_interval
         return "numerics.timestep", [f * lim for f in DEFAULT_FRACTIONS]
     if "=" not in vary:
         raise SceneError("--vary", "takes key.path=v1,v2,... (coarse to fine; the last is the reference)")

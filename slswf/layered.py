@@ -26,6 +26,7 @@ from . import tracks, vtk_series
 from .analysis import Case
 from .casefolder import (SUMMARY, atomic_write, claim, exclusive, failed_summary, merge_summary, remove_layer_folders, remove_ours,
                          write_json)
+from .core.csvtext import csv_text
 from .core.errors import SceneError
 from .core.figures import save
 from .core.geometry import touching_pairs
@@ -164,7 +165,7 @@ def merge(out: Path, scene: Scene, stages: list[dict], engine: str, wall: float,
     for c, v in energies.items():
         parts[c] = v
     parts["layer"] = layer_of
-    atomic_write(out / "particles.csv", parts.to_csv(index=False, float_format="%.10g"))
+    atomic_write(out / "particles.csv", csv_text(parts))
     atomic_write(out / "ledger.csv", pd.concat(ledgers).to_csv(index=False))
     layer1 = json.loads((out / stages[0]["folder"] / "run.json").read_text())
     write_json(out / "run.json", {"engine": engine, "timestep_s": layer1["timestep_s"], "layers": stages, "wall_time_s": wall})

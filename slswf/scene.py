@@ -208,7 +208,9 @@ class NumericsBase(_Model):
     timestep: Annotated[Union[Literal["auto"], float], BeforeValidator(_timestep)] = "auto"
     safety_factor: Annotated[float, Field(gt=0, le=1)] = 0.5
     cooldown: Time = 2e-3
-    output_interval: Annotated[float, _si("time"), Field(gt=0, allow_inf_nan=False)] = 1e-4
+    # s between outputs (dump frames, timeseries and ledger rows); "auto": OUTPUTS_PER_RUN per run, at
+    # least 2 steps apart, and the time step is then the stable one itself (no rounding to the interval)
+    output_interval: Annotated[Union[Literal["auto"], float], BeforeValidator(_timestep)] = "auto"
     max_steps: Annotated[int, Field(gt=0)] = 5_000_000
     # a hard bound: above it no polymer (nor its decomposition products) stays condensed and the
     # model's laws mean nothing; a run that gets there fails (the degradation temperature warns far below)

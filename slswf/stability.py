@@ -106,19 +106,35 @@ def check_scene(scene: Scene) -> None:
     _refuse_above(float(scene.numerics.timestep), lims)
 
 
+OUTPUTS_PER_RUN = 100  # numerics.output_interval = "auto": outputs per run ...
+MIN_STEPS_PER_OUTPUT = 2  # ... and never one every step unless a scene asks (an output costs far more than a step)
+
+
+def auto_steps_per_output(total_time: float, dt: float) -> int:
+    steps = max(1, math.ceil(total_time / dt - 1e-9))
+    return max(MIN_STEPS_PER_OUTPUT, math.ceil(steps / OUTPUTS_PER_RUN))
+
+
 def choose(model: Model) -> Timestep:
+    """The time step: the scene's (refused above any limit), or safety_factor x the smallest limit;
+    with an explicit output interval an auto step is shortened so that it divides the interval."""
     s = model.scene
     lims = limits(model)
     binding = min(lims, key=lambda l: l.dt_max) if lims else None
     interval = s.numerics.output_interval
     if s.numerics.timestep == "auto":
-        dt0 = s.numerics.safety_factor * binding.dt_max if binding else interval
-        n_out = max(1, math.ceil(interval / dt0 * (1 - 1e-12)))
-        dt = interval / n_out
+        free = s.total_time / OUTPUTS_PER_RUN if interval == "auto" else interval  # the step when no effect limits it
+        dt0 = s.numerics.safety_factor * binding.dt_max if binding else free
+        if interval == "auto":
+            dt = dt0
+            n_out = auto_steps_per_output(s.total_time, dt)
+        else:
+            n_out = max(1, math.ceil(interval / dt0 * (1 - 1e-12)))
+            dt = interval / n_out
     else:
         dt = float(s.numerics.timestep)
         _refuse_above(dt, lims)
-        n_out = max(1, round(interval / dt))
+        n_out = auto_steps_per_output(s.total_time, dt) if interval == "auto" else max(1, round(interval / dt))
     steps = max(1, math.ceil(s.total_time / dt - 1e-9))
     if steps > s.numerics.max_steps:
         why = f"the step is set by effect '{binding.effect}': {binding.reason}" if binding else "the step is numerics.timestep"

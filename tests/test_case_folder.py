@@ -157,3 +157,21 @@ def test_disc_stamps_give_the_union_area_of_any_subset_the_owners_and_the_surfac
     expected = np.array([hit[inside[:, i]].max() for i in range(len(r))])
     np.testing.assert_allclose(stamps.local_surface(), expected, rtol=0, atol=1e-15)
     np.testing.assert_array_equal(stamps.mask(chosen).ravel(), inside[:, chosen].any(axis=1))
+
+
+def test_csv_text_is_what_pandas_writes():
+    """particles.csv is written by slswf.core.csvtext (3.5x faster on 1e5 particles): byte for byte
+    pandas' to_csv(index=False, float_format="%.10g"), NaN empty, ints, booleans, tiny and huge floats."""
+    import pandas as pd
+
+    from slswf.core.csvtext import csv_text
+
+    rng = np.random.default_rng(7)
+    n = 500
+    cols = {"id": np.arange(1, n + 1), "x_m": rng.normal(0, 1e-4, n), "big": rng.uniform(-1e12, 1e12, n),
+            "tiny": rng.uniform(0, 1e-300, n) * rng.integers(0, 2, n), "t_s": np.where(rng.random(n) < 0.4, np.nan, rng.random(n)),
+            "flag": rng.random(n) < 0.5, "layer": rng.integers(0, 4, n).astype(np.int32), "whole": np.round(rng.normal(0, 50, n))}
+    frame = pd.DataFrame(cols)
+    assert csv_text(frame) == frame.to_csv(index=False, float_format="%.10g")
+    assert csv_text(cols) == frame.to_csv(index=False, float_format="%.10g")
+    assert csv_text(frame.iloc[:0]) == frame.iloc[:0].to_csv(index=False, float_format="%.10g")

@@ -173,6 +173,32 @@ def test_an_output_interval_longer_than_the_run_does_not_lengthen_it(tmp_path):
     assert summary2["peak_temperature_K"] == pytest.approx(summary["peak_temperature_K"], rel=1e-9)
 
 
+def test_auto_output_interval_is_a_hundred_outputs_never_every_step(tmp_path):
+    """output_interval = "auto": the step is the stable one itself (not shortened to divide an
+    interval), at most OUTPUTS_PER_RUN outputs, at least 2 steps apart even when the run has few
+    steps; peaks and fused particles do not depend on the cadence (tracked every step)."""
+    from slswf.stability import MIN_STEPS_PER_OUTPUT, OUTPUTS_PER_RUN, auto_steps_per_output
+
+    base = {"bed": {"length": 0.6e-3, "width": 0.4e-3, "thickness": 0.2e-3},
+            "laser": {"radius": 100e-6, "path": [[0.5e-3, 0.2e-3], [0.1e-3, 0.2e-3]]}}
+    s = make_scene(**base, numerics={"cooldown": 2e-4, "output_interval": "auto"})
+    model, ts = case.prepare(s)
+    assert ts.dt == pytest.approx(s.numerics.safety_factor * ts.binding.dt_max, rel=1e-12)
+    assert ts.steps_per_output == max(MIN_STEPS_PER_OUTPUT, -(-ts.steps // OUTPUTS_PER_RUN))
+    assert len(ts.segments()) <= OUTPUTS_PER_RUN + 1
+    assert auto_steps_per_output(30 * ts.dt, ts.dt) == MIN_STEPS_PER_OUTPUT == 2  # a short run: still not every step
+    assert auto_steps_per_output(1e4 * ts.dt, ts.dt) == 100
+    a = case.run(s, tmp_path / "auto", prepared=(model, ts))
+    every = make_scene(**base, numerics={"cooldown": 2e-4, "timestep": ts.dt, "output_interval": ts.dt})
+    b = case.run(every, tmp_path / "every", prepared=case.prepare(every, bed=model.bed))
+    assert a["status"] == b["status"] == "ok" and a["timestep_s"] == b["timestep_s"]
+    assert a["peak_temperature_K"] == pytest.approx(b["peak_temperature_K"], rel=1e-12)
+    assert a["fused"]["particles"] == b["fused"]["particles"]
+    rows = len(pd.read_csv(tmp_path / "auto" / "timeseries.csv"))
+    assert rows == len(ts.segments()) + 1 < len(pd.read_csv(tmp_path / "every" / "timeseries.csv"))
+    assert make_scene().numerics.output_interval == 1e-4  # the built-in scene keeps its own
+
+
 # --- 7, 8: sweeps -------------------------------------------------------------------------------
 
 def test_sweep_folders_are_unique_and_exact():

@@ -125,23 +125,28 @@ class DiscStamps:
         """Area of the union of the discs of the particles where `chosen` is set."""
         return float(self.mask(chosen).sum()) * self.grid.h**2
 
+    def _pixel_top(self) -> np.ndarray:
+        """The highest point each vertical ray meets (-inf: none), by pixel."""
+        if not hasattr(self, "_pixel_top_cache"):
+            top = np.full(self.grid.nx * self.grid.ny, -np.inf)
+            np.maximum.at(top, self.pixel, self._top)
+            self._pixel_top_cache = top
+        return self._pixel_top_cache
+
     def owner(self) -> np.ndarray:
-        """As ray_cast: the particle each vertical ray meets highest (-1: the plate)."""
+        """As ray_cast: the particle each vertical ray meets highest (-1: the plate); of equal
+        heights the later particle, as a stable sort would give (no sort: one max per pixel)."""
         g = self.grid
         owner = np.full(g.nx * g.ny, -1, dtype=np.int64)
-        order = np.lexsort((self._top, self.pixel))
-        flat, p = self.pixel[order], self.particle[order]
-        last = np.r_[flat[1:] != flat[:-1], True] if len(flat) else np.zeros(0, bool)
-        owner[flat[last]] = p[last]
+        highest = self._top == self._pixel_top()[self.pixel]
+        owner[self.pixel[highest]] = self.particle[highest]  # repeated pixels: the last assignment stays
         return owner.reshape(g.nx, g.ny)
 
     def local_surface(self) -> np.ndarray:
         """For each particle, the height of the bed's top surface above it: the highest point any
         vertical ray through its disc meets (its own top for a particle seen from above)."""
-        top = np.full(self.grid.nx * self.grid.ny, -np.inf)
-        np.maximum.at(top, self.pixel, self._top)
         out = np.full(self.n, -np.inf)
-        np.maximum.at(out, self.particle, top[self.pixel])
+        np.maximum.at(out, self.particle, self._pixel_top()[self.pixel])
         return out
 
 

@@ -63,6 +63,38 @@ class StepState:
 Law = Callable[[StepState], np.ndarray]  # heat rate (W) into each of the state's particles
 
 
+class OnRank:
+    """`values` (by bed particle) for a rank's particles, `values[rows]`, gathered again only when
+    the engine hands a new `rows` array (on a frozen bed: once per run segment, not every step)."""
+
+    def __init__(self, values: np.ndarray):
+        self.values = np.asarray(values)
+        self._rows: np.ndarray | None = None
+        self._local: np.ndarray | None = None
+        self._nonzero: np.ndarray | None = None
+        self._identity_of: np.ndarray | None = None
+        self._identity = False
+
+    def __call__(self, rows: np.ndarray) -> np.ndarray:
+        if rows is not self._rows:  # the cache holds `rows`, so its id cannot be reused by another array
+            self._rows, self._local = rows, self.values[rows]
+            self._nonzero = np.flatnonzero(self._local)
+        return self._local
+
+    def is_identity(self, rows: np.ndarray) -> bool:
+        """`rows` is 0, 1, ..., n - 1 with `values` = arange(n): values[rows] is values itself."""
+        self(rows)
+        if self._identity_of is not rows:
+            self._identity_of = rows
+            self._identity = len(rows) == len(self.values) and bool(np.array_equal(self._local, self.values))
+        return self._identity
+
+    def nonzero(self, rows: np.ndarray) -> np.ndarray:
+        """The positions in `rows` of the particles whose value is not zero."""
+        self(rows)
+        return self._nonzero
+
+
 @dataclass(frozen=True)
 class LimitContext:
     t_high: float  # the hottest temperature the run can reach (K): radiation is linearised there

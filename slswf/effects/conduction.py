@@ -46,8 +46,12 @@ class ContactHeat:
         self._rows: np.ndarray | None = None
         self._reach: np.ndarray | None = None
         self._op: csr_matrix | None = None
+        self._rows_seen = self._reach_seen = None
 
     def operator(self, rows: np.ndarray, reach: np.ndarray) -> csr_matrix:
+        if self._op is not None and rows is self._rows_seen and reach is self._reach_seen:
+            return self._op  # the same arrays as the last step's: the same particles
+        self._rows_seen, self._reach_seen = rows, reach
         if self._op is not None and np.array_equal(rows, self._rows) and np.array_equal(reach, self._reach):
             return self._op
         nl, na = len(rows), len(reach)

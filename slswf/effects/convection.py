@@ -6,7 +6,7 @@ import numpy as np
 
 from ..core.fields import Spec
 from ..core.text import fragment
-from .base import Effect, Law, Limit, StepState, thermal_limit
+from .base import Effect, Law, Limit, OnRank, StepState, thermal_limit
 
 CONVECTION_COEFFICIENT = Spec("heat transfer coefficient of the bed top to the chamber gas", unit="W/(m2 K)",
                               dimension="htc", ge=0, default=10.0)
@@ -33,11 +33,14 @@ class Convection(Effect):
         return thermal_limit(self.name, ctx.capacity, self.conductance(model, ctx), "min_i m_i c_p / (h A_i)")
 
     def law(self, model) -> Law:
-        g = model.scene.environment.convection_coefficient * model.exposed_area
+        g = OnRank(model.scene.environment.convection_coefficient * model.exposed_area)
         ta = model.scene.environment.chamber_temperature
 
         def rate(s: StepState) -> np.ndarray:
-            return g[s.rows] * (ta - s.temperature)
+            lit = g.nonzero(s.rows)  # only particles seen from above meet the gas
+            q = np.zeros(len(s.rows))
+            q[lit] = g(s.rows)[lit] * (ta - s.temperature[lit])
+            return q
 
         return rate
 

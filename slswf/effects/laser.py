@@ -14,7 +14,7 @@ from ..core.fields import Sourced, Spec
 from ..core.geometry import ray_cast, ray_columns
 from ..core.scan import BeamPath
 from ..core.text import fragment
-from .base import Effect, Law, Limit, StepState
+from .base import Effect, Law, Limit, OnRank, StepState
 
 LASER_TRAVEL_FRACTION = 0.5  # v dt <= 0.5 r_l: peaks converged to 0.1 K (docs/physics.md)
 REACH = 3.5  # beam radii: the flux beyond is < 3e-11 of the peak
@@ -329,8 +329,12 @@ class Laser(Effect):
     def law(self, model) -> Law:
         src = self.source(model)
 
+        order = OnRank(np.arange(model.bed.n))
+
         def rate(s: StepState) -> np.ndarray:
-            p = src.absorbed(s.t, s.t + s.dt, s.t_mid)[s.rows]
+            p = src.absorbed(s.t, s.t + s.dt, s.t_mid)
+            if len(s.rows) != len(p) or not order.is_identity(s.rows):  # one rank holding all, in order: no gather
+                p = p[s.rows]
             s.extra["laser_transmitted_J"] = src.transmitted
             s.extra["laser_reflected_J"] = src.reflected
             s.extra["laser_outside_J"] = src.outside

@@ -8,7 +8,7 @@ import numpy as np
 
 from ..core.fields import Spec
 from ..core.text import fmt, fragment
-from .base import Effect, Law, Limit, StepState, thermal_limit
+from .base import Effect, Law, Limit, OnRank, StepState, thermal_limit
 from .conduction import CONDUCTANCE_FIELDS, check_conductance_fields
 
 PLATE_TEMPERATURE = Spec("build plate temperature", unit="K", dimension="temperature", gt=0, default=446.15)
@@ -47,13 +47,16 @@ class Plate(Effect):
         return thermal_limit(self.name, ctx.capacity, self.conductance(model, ctx), "min_i m_i c_p / lambda_cb,i")
 
     def law(self, model) -> Law:
-        g = model.plate_conductance
+        g = OnRank(model.plate_conductance)
         tw = model.scene.environment.plate_temperature
         k, r = model.k_plate, model.bed.radius
 
         def rate(s: StepState) -> np.ndarray:
-            if s.xyz is None:  # a frozen bed: the overlaps the bed was made with
-                return g[s.rows] * (tw - s.temperature)
+            if s.xyz is None:  # a frozen bed: the overlaps the bed was made with (the bottom layer only)
+                touch = g.nonzero(s.rows)
+                q = np.zeros(len(s.rows))
+                q[touch] = g(s.rows)[touch] * (tw - s.temperature[touch])
+                return q
             rr = r[s.rows]  # moving particles: the wall's current overlaps, as LAMMPS applies them
             return 2.0 * k * np.sqrt(np.maximum(rr - s.xyz[:, 2], 0.0) * rr) * (tw - s.temperature)
 

@@ -7,7 +7,7 @@ import numpy as np
 from ..core.constants import SIGMA_SB
 from ..core.fields import Sourced, Spec
 from ..core.text import fragment
-from .base import Effect, Law, Limit, StepState, thermal_limit
+from .base import Effect, Law, Limit, OnRank, StepState, thermal_limit
 
 EMISSIVITY = Spec("emissivity of the bed top", ge=0, le=1, presets={"PA12": Sourced(0.92, "[C] pyrometer calibration, PA2200")})
 
@@ -38,11 +38,15 @@ class Radiation(Effect):
                              f"min_i m_i c_p / (4 eps sigma A_i T^3), linearised at T = {ctx.t_high:.0f} K")
 
     def law(self, model) -> Law:
-        c = self.coefficient(model)
+        c = OnRank(self.coefficient(model))
         ta4 = model.scene.environment.chamber_temperature ** 4
 
         def rate(s: StepState) -> np.ndarray:
-            return c[s.rows] * (ta4 - s.temperature**4)
+            lit = c.nonzero(s.rows)  # only particles seen from above radiate (buried ones have A_i = 0)
+            t2 = s.temperature[lit] ** 2
+            q = np.zeros(len(s.rows))
+            q[lit] = c(s.rows)[lit] * (ta4 - t2 * t2)
+            return q
 
         return rate
 

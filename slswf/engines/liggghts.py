@@ -219,7 +219,9 @@ class LiggghtsEngine:
     def __init__(self, model: Model, ts: Timestep):
         if ts.steps % ts.steps_per_output:
             raise SceneError("numerics.output_interval", f"the liggghts engine needs the run ({ts.steps} steps) to be a whole "
-                                                         f"number of output intervals ({ts.steps_per_output} steps)")
+                                                         f"number of output intervals ({ts.steps_per_output} steps): give "
+                                                         f"numerics.output_interval as a whole number of time steps that divides "
+                                                         f"the run")
         self.model, self.ts = model, ts
         self._version = "LIGGGHTS"
 

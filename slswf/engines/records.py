@@ -14,6 +14,7 @@ from typing import IO
 import numpy as np
 import pandas as pd
 
+from ..core.csvtext import csv_text
 from ..core.errors import RunError
 from ..effects import LEDGER_COLUMNS, LEDGER_TERMS, LOSSES, SIDE_TERMS, fusion_temperature
 from ..model import Model
@@ -36,11 +37,12 @@ class Tracker:
     def observe(self, temperature: np.ndarray, t: float, peak: np.ndarray, t_peak: np.ndarray, t_fused: np.ndarray) -> None:
         """Temperatures at time t: raise peaks, stamp their times and the first time fused (in place)."""
         with np.errstate(invalid="ignore"):
-            hotter = temperature > peak
-        if hotter.any():
-            peak[hotter] = temperature[hotter]
+            hotter = np.flatnonzero(temperature > peak)
+        if len(hotter):
+            th = temperature[hotter]
+            peak[hotter] = th
             t_peak[hotter] = t
-            first = hotter & (t_fused < 0) & (temperature >= self.t_fuse)
+            first = hotter[(t_fused[hotter] < 0) & (th >= self.t_fuse)]
             t_fused[first] = t
 
 
@@ -138,7 +140,7 @@ def write_particles(folder: Path, model: Model, final: Final) -> None:
         if term in final.energies:
             columns[term] = -final.energies[term] if term in LOSSES else final.energies[term]
     columns.update(final.props)
-    pd.DataFrame(columns).to_csv(Path(folder) / "particles.csv", index=False, float_format="%.10g")
+    (Path(folder) / "particles.csv").write_text(csv_text(columns))
 
 
 def fused_times(t_fused: np.ndarray) -> np.ndarray:
