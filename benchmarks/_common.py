@@ -76,3 +76,16 @@ def run_variants(variants: list[tuple[str, list[str]]], overrides: list[str], re
             walls.setdefault(label, []).append(summ["wall_time_s"])
             last[label] = summ
     return walls, last
+
+
+def loop_ms_per_step(folder: Path, skip: int = 1) -> float:
+    """ms per step inside LAMMPS' run loops (the callback included, setup excluded) from a case's
+    log.lammps, leaving out its first `skip` run segments (the callback's one-off set-up work)."""
+    import re
+
+    loops = [(float(m.group(1)), int(m.group(2))) for m in
+             re.finditer(r"Loop time of ([0-9.eE+-]+) on \d+ procs for (\d+) steps", (Path(folder) / "log.lammps").read_text())]
+    loops = loops[skip:]
+    if not loops:
+        raise ValueError(f"{folder}/log.lammps: no run segments after the first {skip}")
+    return 1e3 * sum(t for t, _ in loops) / sum(n for _, n in loops)

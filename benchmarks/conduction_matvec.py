@@ -2,12 +2,12 @@
 five thermal effects, frozen lattice bed, as in throughput.py) per step, against the conduction of
 the same contact list as one scipy.sparse matrix-vector product per step, in the same process.
 
-The step is measured in steady state: the wall time of a run of 3 x STEPS steps less that of STEPS
-steps (same bed, beam on throughout), over 2 x STEPS, so LAMMPS' setup and the first callback's
-set-up work do not count. Both ways of conducting heat on a frozen bed are measured:
-`numerics.frozen_contacts = "slswf"` (the default: the callback's sparse product over the fixed
-contacts, pair zero, no wall) and "lammps" (pair granular and wall/gran compute the contacts'
-forces and heat every step, as slswf 0.1 did).
+The step is measured in steady state: LAMMPS' own loop times (the callback runs inside the loop)
+of a run of SEGMENTS segments of STEPS steps, the first segment left out (its setup and the first
+callback's one-off work), from the case's log.lammps. Both ways of conducting heat on a frozen bed
+are measured: `numerics.frozen_contacts = "slswf"` (the default: the callback's sparse product
+over the fixed contacts, pair zero, no wall) and "lammps" (pair granular and wall/gran compute the
+contacts' forces and heat every step, as slswf 0.1 did).
 
     python benchmarks/conduction_matvec.py [SIZES ...]   (default 10000 100000)"""
 from __future__ import annotations
@@ -18,7 +18,7 @@ import time
 import numpy as np
 from scipy.sparse import coo_matrix
 
-from _common import OUT, echo, table
+from _common import OUT, echo, loop_ms_per_step, table
 from slswf import case
 from throughput import STEPS, lattice_case
 
@@ -39,22 +39,20 @@ def matvec_ms(model, repeats: int = 200) -> tuple[float, int]:
 
 
 def lengthened(s, k: int):
-    """The scene with its scan k times longer in steps: the beam k times slower, the same step."""
-    return s.model_copy(update={"laser": s.laser.model_copy(update={"speed": s.laser.speed / k}),
-                                "numerics": s.numerics.model_copy(update={"output_interval": s.numerics.output_interval * k})})
+    """The scene with its scan k times longer in steps (k output segments): the beam k times
+    slower, the same step and output interval."""
+    return s.model_copy(update={"laser": s.laser.model_copy(update={"speed": s.laser.speed / k})})
+
+
+SEGMENTS = 4
 
 
 def step_ms(s, b, out, name) -> float:
-    """Steady-state engine ms per step of scene s (see the module's docstring)."""
-    walls = []
-    for k in (1, 3):
-        sk = lengthened(s, k)
-        prep = case.prepare(sk, bed=b)
-        summ = case.run(sk, out / f"{name}-{k}", bed=b, prepared=prep)
-        assert summ["status"] == "ok", summ["error"]
-        walls.append((summ["wall_time_s"], summ["steps"]))
-    (w1, n1), (w3, n3) = walls
-    return 1e3 * (w3 - w1) / (n3 - n1)
+    """Steady-state ms per step of scene s (see the module's docstring)."""
+    sk = lengthened(s, SEGMENTS)
+    summ = case.run(sk, out / name, bed=b, prepared=case.prepare(sk, bed=b))
+    assert summ["status"] == "ok", summ["error"]
+    return loop_ms_per_step(out / name)
 
 
 def main(argv=None):

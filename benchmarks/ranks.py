@@ -1,10 +1,10 @@
 """Parallel efficiency of the thermal run: one MPI rank against two (the mpich wheel's mpiexec), on
 the lattice beds of throughput.py (all five thermal effects, frozen bed).
 
-Each rank count runs the case twice, with STEPS and 3 x STEPS steps (the beam on throughout), and
-the step time is the difference over 2 x STEPS: LAMMPS' setup and slswf's preparation do not
-count. Efficiency = t_1 / (2 t_2). On this 2-core machine two ranks take both cores, so other load
-on the machine lowers it: quote one run's figures as one run's.
+The step time is LAMMPS' own loop time per step (the callback included; setup, the first of the
+run's SEGMENTS segments and slswf's preparation and analysis left out), from each case's
+log.lammps. Efficiency = t_1 / (2 t_2). On this 2-core machine two ranks take both cores, so other
+load on the machine lowers it: quote one run's figures as one run's.
 
     python benchmarks/ranks.py [SIZES ...]   (default 100000)"""
 from __future__ import annotations
@@ -15,16 +15,16 @@ import shutil
 import subprocess
 import sys
 
-from _common import OUT, echo, table
-from conduction_matvec import lengthened
+from _common import OUT, echo, loop_ms_per_step, table
+from conduction_matvec import SEGMENTS, lengthened
 from slswf import case
 from slswf.engines import mpiexec_path
 from throughput import lattice_case
 
 
-def walls(s, b, folder) -> dict[int, tuple[float, int]]:
-    """{ranks: (engine wall s, steps)} of scene s: prepared and run on one rank in this process,
-    then run again on two from a copy of that folder under mpiexec."""
+def step_times(s, b, folder) -> dict[int, float]:
+    """{ranks: ms per step} of scene s: prepared and run on one rank in this process, then run
+    again on two from a copy of that folder under mpiexec."""
     one = folder.with_name(folder.name + "-1rank")
     summ = case.run(s, one, bed=b, prepared=case.prepare(s, bed=b))
     assert summ["status"] == "ok", summ["error"]
@@ -37,7 +37,7 @@ def walls(s, b, folder) -> dict[int, tuple[float, int]]:
         raise RuntimeError(proc.stderr[-2000:])
     got = json.loads((folder / "summary.json").read_text())
     assert got["status"] == "ok" and got["ranks"] == 2, got
-    return {1: (summ["wall_time_s"], summ["steps"]), 2: (got["wall_time_s"], got["steps"])}
+    return {1: loop_ms_per_step(one), 2: loop_ms_per_step(folder)}
 
 
 def main(argv=None):
@@ -50,8 +50,7 @@ def main(argv=None):
     rows = []
     for n in a.sizes:
         s, b = lattice_case(n, OUT)
-        short, long = (walls(lengthened(s, k), b, OUT / f"ranks-{n}-{k}x") for k in (1, 3))
-        ms = {r: 1e3 * (long[r][0] - short[r][0]) / (long[r][1] - short[r][1]) for r in (1, 2)}
+        ms = step_times(lengthened(s, SEGMENTS), b, OUT / f"ranks-{n}")
         rows.append({"particles": b.n, "step_ms_1_rank": ms[1], "step_ms_2_ranks": ms[2], "speedup": ms[1] / ms[2],
                      "efficiency": ms[1] / (2 * ms[2])})
         echo(table(rows[-1:], list(rows[-1])))

@@ -76,6 +76,36 @@ def test_dump_read_back_through_mdanalysis(finished):
     assert last.temperature == pytest.approx(parts["final_temperature_K"].to_numpy(), rel=1e-9)
     header = (out / "dump.lammpstrj").read_text().splitlines()[8]
     assert header.split()[2:] == ["id", "type", "radius", "x", "y", "z", "temperature"]  # OVITO reads radius and temperature
+    # slswf's own reader gives MDAnalysis' frames: the same steps and temperatures, the positions
+    # to MDAnalysis' float32 (slswf keeps the dump's 10 digits)
+    import warnings
+
+    from slswf.analysis import open_dump
+
+    u = open_dump(out / "dump.lammpstrj")
+    order = np.argsort(u.atoms.ids)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        seen = 0
+        for frame, ts in zip(frames, u.trajectory):
+            assert frame.step == int(ts.data["step"]) and frame.time == pytest.approx(frame.step * summary["timestep_s"])
+            np.testing.assert_array_equal(frame.temperature, np.asarray(ts.data["temperature"], float)[order])
+            np.testing.assert_allclose(frame.xyz, np.asarray(ts.positions, float)[order], rtol=1e-6, atol=0)
+            seen += 1
+    assert seen == len(frames) == len(u.trajectory)
+
+
+def test_dump_reader_refuses_what_is_not_a_whole_dump(tmp_path):
+    good = "ITEM: TIMESTEP\n0\nITEM: NUMBER OF ATOMS\n2\nITEM: BOX BOUNDS ff ff ff\n0 1\n0 1\n0 1\nITEM: ATOMS id x y z temperature\n"
+    (tmp_path / "ok").write_text(good + "2 0.5 0.5 0.5 450\n1 0.1 0.2 0.3 460\n")
+    (f,) = read_dump(tmp_path / "ok", 1e-5)
+    assert f.temperature.tolist() == [460.0, 450.0] and f.xyz[0].tolist() == [0.1, 0.2, 0.3]  # sorted by id
+    (tmp_path / "cut").write_text(good + "2 0.5 0.5 0.5 450\n")
+    with pytest.raises(ValueError, match="1 atoms of 2"):
+        read_dump(tmp_path / "cut", 1e-5)
+    (tmp_path / "junk").write_text("hello\n")
+    with pytest.raises(ValueError, match="not a LAMMPS text dump"):
+        read_dump(tmp_path / "junk", 1e-5)
 
 
 def test_continuous_bead_needs_one_connected_group_over_the_whole_track():
