@@ -54,6 +54,11 @@ class SurfaceExposure:
         lit = who >= 0
         self.run_ix, self.run_j0, self.run_j1, self.run_owner = ix[lit], j0[lit], j1[lit], who[lit]
         self.row_runs = np.searchsorted(self.run_ix, np.arange(nx + 1))  # runs of row i: row_runs[i]:row_runs[i + 1]
+        # the gaps (rays that reach the plate) as runs too: what is transmitted, and, with the
+        # window's total, what is reflected, without the lit runs of other ranks' particles
+        self.gap_ix, self.gap_j0, self.gap_j1 = ix[~lit], j0[~lit], j1[~lit]
+        self.gap_rows = np.searchsorted(self.gap_ix, np.arange(nx + 1))
+        self._rank: tuple | None = None
 
     def split(self, i0: int, i1: int, j0: int, j1: int, q: np.ndarray) -> tuple[np.ndarray, float, float]:
         """(W absorbed by each particle, W transmitted to the plate, W reflected) of the pixel
@@ -63,17 +68,43 @@ class SurfaceExposure:
         hit = q[lit]
         return self.a * np.bincount(own[lit], weights=hit, minlength=self.n), float(q[~lit].sum()), (1.0 - self.a) * float(hit.sum())
 
-    def split_separable(self, i0: int, i1: int, j0: int, j1: int, gx: np.ndarray, gy: np.ndarray) -> tuple[np.ndarray, float, float]:
+    def split_separable(self, i0: int, i1: int, j0: int, j1: int, gx: np.ndarray, gy: np.ndarray,
+                        rows: np.ndarray | None = None) -> tuple[np.ndarray, float, float]:
         """`split` of the pixel powers q = outer(gx, gy) (the Gaussian is separable): each run of one
-        owner along a row takes gx[row] x (the sum of gy over the run), from a running sum of gy."""
-        k = slice(self.row_runs[i0], self.row_runs[i1])
+        owner along a row takes gx[row] x (the sum of gy over the run), from a running sum of gy.
+        With `rows` (a rank's particles) only their runs are summed and the absorbed power comes
+        by position in `rows`; transmitted and reflected are the whole window's either way."""
         cum = np.r_[0.0, np.cumsum(gy)]
-        lo = np.clip(self.run_j0[k], j0, j1) - j0
-        hi = np.clip(self.run_j1[k], j0, j1) - j0
-        w = gx[self.run_ix[k] - i0] * (cum[hi] - cum[lo])
-        hit = float(w.sum())
-        return (self.a * np.bincount(self.run_owner[k], weights=w, minlength=self.n), float(gx.sum()) * float(cum[-1]) - hit,
-                (1.0 - self.a) * hit)
+        if rows is None:
+            run_rows, run_ix, run_j0, run_j1, who, n = self.row_runs, self.run_ix, self.run_j0, self.run_j1, self.run_owner, self.n
+        else:
+            run_rows, run_ix, run_j0, run_j1, who = self._runs_of(rows)
+            n = len(rows)
+        absorbed = self.a * np.bincount(who[run_rows[i0]:run_rows[i1]], minlength=n,
+                                        weights=_run_sums(run_rows, run_ix, run_j0, run_j1, i0, i1, j0, j1, gx, cum))
+        gap = float(_run_sums(self.gap_rows, self.gap_ix, self.gap_j0, self.gap_j1, i0, i1, j0, j1, gx, cum).sum())
+        return absorbed, gap, (1.0 - self.a) * (float(gx.sum()) * float(cum[-1]) - gap)
+
+    def _runs_of(self, rows: np.ndarray) -> tuple:
+        """The runs of the particles in `rows`, their owners as positions in `rows` (kept while the
+        rank holds the same particles)."""
+        if self._rank is None or self._rank[0] is not rows:
+            where = np.full(self.n, -1, dtype=np.int64)
+            where[rows] = np.arange(len(rows))
+            mine = where[self.run_owner] >= 0
+            ix = self.run_ix[mine]
+            self._rank = (rows, np.searchsorted(ix, np.arange(self.owner.shape[0] + 1)), ix, self.run_j0[mine], self.run_j1[mine],
+                          where[self.run_owner[mine]])
+        return self._rank[1:]
+
+
+def _run_sums(row_runs, run_ix, run_j0, run_j1, i0, i1, j0, j1, gx, cum) -> np.ndarray:
+    """For the runs in the window's rows [i0, i1): gx[row] x the sum of gy over the run's part in
+    [j0, j1) (cum: the running sum of gy over the window's columns, from 0)."""
+    k = slice(row_runs[i0], row_runs[i1])
+    lo = np.clip(run_j0[k], j0, j1) - j0
+    hi = np.clip(run_j1[k], j0, j1) - j0
+    return gx[run_ix[k] - i0] * (cum[hi] - cum[lo])
 
 
 class VolumetricExposure:
@@ -118,8 +149,10 @@ class VolumetricExposure:
         absorbed = np.bincount(self.particle[e], weights=self.weight[e] * qe, minlength=self.n)
         return absorbed, float(np.sum(self.transmit[i0:i1, j0:j1] * q)), float(np.sum(self.reflect[i0:i1, j0:j1] * q))
 
-    def split_separable(self, i0: int, i1: int, j0: int, j1: int, gx: np.ndarray, gy: np.ndarray) -> tuple[np.ndarray, float, float]:
-        return self.split(i0, i1, j0, j1, np.outer(gx, gy))
+    def split_separable(self, i0: int, i1: int, j0: int, j1: int, gx: np.ndarray, gy: np.ndarray,
+                        rows: np.ndarray | None = None) -> tuple[np.ndarray, float, float]:
+        absorbed, transmitted, reflected = self.split(i0, i1, j0, j1, np.outer(gx, gy))
+        return (absorbed if rows is None else absorbed[rows]), transmitted, reflected
 
 
 def exposure(model, xyz: np.ndarray | None = None):
@@ -170,19 +203,21 @@ class LaserSource:
         gy = np.exp(-2.0 * dy**2 / self.radius**2)
         return (i0, i1, j0, j1), gx, gy
 
-    def absorbed(self, t0: float, t1: float, t_mid: float) -> np.ndarray:
-        """Mean W absorbed by each particle over the step [t0, t1]; sets `transmitted` (mean W that
-        reaches the plate, through gaps or, volumetric, through the particles) and `reflected`. A
-        step the beam is on for only part of counts only that part (exact in energy)."""
+    def absorbed(self, t0: float, t1: float, t_mid: float, rows: np.ndarray | None = None) -> np.ndarray:
+        """Mean W absorbed by each particle over the step [t0, t1] (with `rows`, a rank's
+        particles: by position in `rows`, the beam split over their runs only); sets
+        `transmitted` (mean W that reaches the plate, through gaps or, volumetric, through the
+        particles), `reflected` and `outside`, the whole beam's. A step the beam is on for only
+        part of counts only that part (exact in energy)."""
         self.transmitted = self.reflected = self.outside = 0.0
-        absorbed = np.zeros(self.n)
+        absorbed = np.zeros(self.n if rows is None else len(rows))
         if self.power == 0.0:
             return absorbed
         for on, t in self.path.pieces(t0, t1, t_mid):  # one piece, but for a step across a short jump
             box, gx, gy = self.factors(t)
             if on != 1.0:
                 gx = gx * on
-            part, transmitted, reflected = self.exposure.split_separable(*box, gx, gy)
+            part, transmitted, reflected = self.exposure.split_separable(*box, gx, gy, rows)
             absorbed += part
             self.transmitted += transmitted
             self.reflected += reflected
@@ -332,9 +367,8 @@ class Laser(Effect):
         order = OnRank(np.arange(model.bed.n))
 
         def rate(s: StepState) -> np.ndarray:
-            p = src.absorbed(s.t, s.t + s.dt, s.t_mid)
-            if len(s.rows) != len(p) or not order.is_identity(s.rows):  # one rank holding all, in order: no gather
-                p = p[s.rows]
+            # each rank splits the beam over its own particles only; one rank holding all in order: the whole bed
+            p = src.absorbed(s.t, s.t + s.dt, s.t_mid, None if order.is_identity(s.rows) else s.rows)
             s.extra["laser_transmitted_J"] = src.transmitted
             s.extra["laser_reflected_J"] = src.reflected
             s.extra["laser_outside_J"] = src.outside
