@@ -54,6 +54,6 @@ def test_readme_main_command(tmp_path):
 @pytest.mark.slow
 def test_deck_and_check_commands(tmp_path):
     res = subprocess.run([SLSWF, "deck"], env=_env(tmp_path), capture_output=True, text=True, timeout=600)
-    assert res.returncode == 0 and "pair_style      granular" in res.stdout
+    assert res.returncode == 0 and "pair_style      zero" in res.stdout and "fix             slswf all external" in res.stdout
     res = subprocess.run([SLSWF, "check"], env=_env(tmp_path), capture_output=True, text=True, timeout=600)
     assert res.returncode == 0 and "chosen time step" in res.stdout and "laser" in res.stdout
