@@ -53,8 +53,8 @@ def open_dump(path: Path):
 
 def read_dump(path: Path, dt: float) -> list[Frame]:
     """Frames of a LAMMPS text dump with id, x, y, z and temperature columns (any order, any others),
-    sorted by atom id. Each frame's atom block goes through pandas' C parser: 20x faster than
-    MDAnalysis' reader (0.04 s against 0.75 s a frame at 1e5 atoms), the same numbers (tested
+    sorted by atom id. Each frame's atom block goes through pandas' C parser: 6x faster than
+    MDAnalysis' reader (0.12 s against 0.75 s a frame at 1e5 atoms), the same numbers (tested
     against it); `open_dump` gives MDAnalysis' Universe of the same file."""
     frames = []
     with open(path) as fh:
@@ -73,8 +73,8 @@ def read_dump(path: Path, dt: float) -> list[Frame]:
             columns = fh.readline().split()[2:]  # ITEM: ATOMS id type ...
             block = "".join(islice(fh, n))
             data = pd.read_csv(StringIO(block), sep=r"\s+", header=None, names=columns, engine="c") if n else pd.DataFrame(columns=columns)
-            if len(data) != n:
-                raise ValueError(f"{path}: frame at step {step} has {len(data)} atoms of {n} (a truncated file?)")
+            if len(data) != n or data[["id", "x", "y", "z", "temperature"]].isna().to_numpy().any():
+                raise ValueError(f"{path}: frame at step {step} has {len(data)} atoms of {n} or missing values (a truncated file?)")
             data = data.sort_values("id", kind="stable")
             frames.append(Frame(step, step * dt, data["temperature"].to_numpy(float), data[["x", "y", "z"]].to_numpy(float)))
 

@@ -347,10 +347,8 @@ def check(scene, overrides):
                    f"(its limits and cost below are the first layer's)")
     click.echo("# time-step limits")
     click.echo("\n".join("# " + ln for ln in stability.table(ts).splitlines()))
-    # measured on the 2-core development machine (README "What accuracy costs"): per step LAMMPS
-    # plus slswf's callbacks, per output the segment set-up, dump and ledger
     n, outputs = model.bed.n, len(ts.segments())
-    wall = ts.steps * (0.3e-3 + 0.55e-6 * n) + outputs * (2.5e-3 + 1.0e-6 * n)
+    wall = stability.estimated_wall(ts.steps, outputs, n)
     click.echo(f"# estimated cost: {n * ts.steps:.3g} particle-steps in {outputs} outputs, about {wall:.2g} s wall on one core")
 
 

@@ -106,13 +106,32 @@ def check_scene(scene: Scene) -> None:
     _refuse_above(float(scene.numerics.timestep), lims)
 
 
-OUTPUTS_PER_RUN = 100  # numerics.output_interval = "auto": outputs per run ...
-MIN_STEPS_PER_OUTPUT = 2  # ... and never one every step unless a scene asks (an output costs far more than a step)
+OUTPUTS_PER_RUN = 100  # numerics.output_interval = "auto": about this many outputs per run ...
+MIN_STEPS_PER_OUTPUT = 2  # ... never one every step unless a scene asks (an output costs far more than a step) ...
+AUTO_SEGMENT_WALL_S = 30.0  # ... and no segment longer than this by the cost estimate: checkpoints and signals act between segments
+# the cost estimate (measured on the 2-core development machine, README "What accuracy costs"):
+# per step LAMMPS plus slswf's callback, per output the segment set-up, dump and ledger
+STEP_WALL_S = (0.3e-3, 0.55e-6)  # s: fixed, per particle
+OUTPUT_WALL_S = (2.5e-3, 1.0e-6)
 
 
-def auto_steps_per_output(total_time: float, dt: float) -> int:
+def estimated_wall(steps: int, outputs: int, particles: int) -> float:
+    """Wall seconds on one core the cost model expects of a run."""
+    return steps * (STEP_WALL_S[0] + STEP_WALL_S[1] * particles) + outputs * (OUTPUT_WALL_S[0] + OUTPUT_WALL_S[1] * particles)
+
+
+def auto_steps_per_output(total_time: float, dt: float, particles: int = 0) -> int:
+    """Steps per output for output_interval = "auto": a run's steps / OUTPUTS_PER_RUN, at least
+    MIN_STEPS_PER_OUTPUT, at most what AUTO_SEGMENT_WALL_S takes; of the cadences from half that
+    up to it, the largest that divides the run (so that engines that need whole segments, LIGGGHTS,
+    can run it), else that cadence (the last segment is then shorter)."""
     steps = max(1, math.ceil(total_time / dt - 1e-9))
-    return max(MIN_STEPS_PER_OUTPUT, math.ceil(steps / OUTPUTS_PER_RUN))
+    cap = max(MIN_STEPS_PER_OUTPUT, int(AUTO_SEGMENT_WALL_S // (STEP_WALL_S[0] + STEP_WALL_S[1] * particles)))
+    k = max(MIN_STEPS_PER_OUTPUT, min(math.ceil(steps / OUTPUTS_PER_RUN), cap))
+    for d in range(k, max(MIN_STEPS_PER_OUTPUT, k // 2) - 1, -1):
+        if steps % d == 0:
+            return d
+    return k
 
 
 def choose(model: Model) -> Timestep:
@@ -123,18 +142,19 @@ def choose(model: Model) -> Timestep:
     binding = min(lims, key=lambda l: l.dt_max) if lims else None
     interval = s.numerics.output_interval
     if s.numerics.timestep == "auto":
-        free = s.total_time / OUTPUTS_PER_RUN if interval == "auto" else interval  # the step when no effect limits it
+        # the step when no effect limits it (a run of no length still takes one step)
+        free = interval if interval != "auto" else (s.total_time / OUTPUTS_PER_RUN if s.total_time > 0 else 1e-4)
         dt0 = s.numerics.safety_factor * binding.dt_max if binding else free
         if interval == "auto":
             dt = dt0
-            n_out = auto_steps_per_output(s.total_time, dt)
+            n_out = auto_steps_per_output(s.total_time, dt, model.bed.n)
         else:
             n_out = max(1, math.ceil(interval / dt0 * (1 - 1e-12)))
             dt = interval / n_out
     else:
         dt = float(s.numerics.timestep)
         _refuse_above(dt, lims)
-        n_out = auto_steps_per_output(s.total_time, dt) if interval == "auto" else max(1, round(interval / dt))
+        n_out = auto_steps_per_output(s.total_time, dt, model.bed.n) if interval == "auto" else max(1, round(interval / dt))
     steps = max(1, math.ceil(s.total_time / dt - 1e-9))
     if steps > s.numerics.max_steps:
         why = f"the step is set by effect '{binding.effect}': {binding.reason}" if binding else "the step is numerics.timestep"

@@ -103,6 +103,9 @@ def test_dump_reader_refuses_what_is_not_a_whole_dump(tmp_path):
     (tmp_path / "cut").write_text(good + "2 0.5 0.5 0.5 450\n")
     with pytest.raises(ValueError, match="1 atoms of 2"):
         read_dump(tmp_path / "cut", 1e-5)
+    (tmp_path / "short").write_text(good + "2 0.5 0.5 0.5 450\n1 0.1 0.2\n")  # a last line cut off
+    with pytest.raises(ValueError, match="missing values"):
+        read_dump(tmp_path / "short", 1e-5)
     (tmp_path / "junk").write_text("hello\n")
     with pytest.raises(ValueError, match="not a LAMMPS text dump"):
         read_dump(tmp_path / "junk", 1e-5)
@@ -205,3 +208,6 @@ def test_csv_text_is_what_pandas_writes():
     assert csv_text(frame) == frame.to_csv(index=False, float_format="%.10g")
     assert csv_text(cols) == frame.to_csv(index=False, float_format="%.10g")
     assert csv_text(frame.iloc[:0]) == frame.iloc[:0].to_csv(index=False, float_format="%.10g")
+    # what the fast path does not do goes to pandas: one column with NaN, quoted names, nullable columns
+    for odd in (frame[["t_s"]], frame.rename(columns={"x_m": 'x "m"'}), frame.assign(flag=frame["flag"].astype("boolean"))):
+        assert csv_text(odd) == odd.to_csv(index=False, float_format="%.10g")

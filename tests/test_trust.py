@@ -177,17 +177,23 @@ def test_auto_output_interval_is_a_hundred_outputs_never_every_step(tmp_path):
     """output_interval = "auto": the step is the stable one itself (not shortened to divide an
     interval), at most OUTPUTS_PER_RUN outputs, at least 2 steps apart even when the run has few
     steps; peaks and fused particles do not depend on the cadence (tracked every step)."""
-    from slswf.stability import MIN_STEPS_PER_OUTPUT, OUTPUTS_PER_RUN, auto_steps_per_output
+    from slswf.stability import AUTO_SEGMENT_WALL_S, MIN_STEPS_PER_OUTPUT, OUTPUTS_PER_RUN, auto_steps_per_output, estimated_wall
 
     base = {"bed": {"length": 0.6e-3, "width": 0.4e-3, "thickness": 0.2e-3},
             "laser": {"radius": 100e-6, "path": [[0.5e-3, 0.2e-3], [0.1e-3, 0.2e-3]]}}
     s = make_scene(**base, numerics={"cooldown": 2e-4, "output_interval": "auto"})
     model, ts = case.prepare(s)
     assert ts.dt == pytest.approx(s.numerics.safety_factor * ts.binding.dt_max, rel=1e-12)
-    assert ts.steps_per_output == max(MIN_STEPS_PER_OUTPUT, -(-ts.steps // OUTPUTS_PER_RUN))
-    assert len(ts.segments()) <= OUTPUTS_PER_RUN + 1
+    assert ts.steps_per_output == auto_steps_per_output(s.total_time, ts.dt, model.bed.n) >= MIN_STEPS_PER_OUTPUT
+    assert len(ts.segments()) <= 2 * OUTPUTS_PER_RUN + 1
     assert auto_steps_per_output(30 * ts.dt, ts.dt) == MIN_STEPS_PER_OUTPUT == 2  # a short run: still not every step
-    assert auto_steps_per_output(1e4 * ts.dt, ts.dt) == 100
+    assert auto_steps_per_output(1e4 * ts.dt, ts.dt) == 100  # 100 outputs, dividing the run
+    assert auto_steps_per_output(10007 * ts.dt, ts.dt) == 101  # a prime run: no divisor near, 100 whole segments and a short one
+    assert auto_steps_per_output(10010 * ts.dt, ts.dt) == 91  # the largest divisor of 10010 from 51 to 101: 110 whole segments
+    # no segment longer than AUTO_SEGMENT_WALL_S by the cost estimate (checkpoints act between segments)
+    n_big = 10**6
+    k_big = auto_steps_per_output(1e7 * ts.dt, ts.dt, n_big)
+    assert estimated_wall(k_big, 0, n_big) <= AUTO_SEGMENT_WALL_S < estimated_wall(2 * k_big + 2, 0, n_big)
     a = case.run(s, tmp_path / "auto", prepared=(model, ts))
     every = make_scene(**base, numerics={"cooldown": 2e-4, "timestep": ts.dt, "output_interval": ts.dt})
     b = case.run(every, tmp_path / "every", prepared=case.prepare(every, bed=model.bed))
@@ -197,6 +203,12 @@ def test_auto_output_interval_is_a_hundred_outputs_never_every_step(tmp_path):
     rows = len(pd.read_csv(tmp_path / "auto" / "timeseries.csv"))
     assert rows == len(ts.segments()) + 1 < len(pd.read_csv(tmp_path / "every" / "timeseries.csv"))
     assert make_scene().numerics.output_interval == 1e-4  # the built-in scene keeps its own
+    # a run of no length (no effect on, no cool-down) still gets one step, not a division by zero
+    from slswf.model import Model
+    from slswf.stability import choose
+
+    idle = make_scene(**base, effects=effects(), numerics={"cooldown": 0.0, "output_interval": "auto"})
+    assert choose(Model(idle, model.bed)).steps == 1
 
 
 # --- 7, 8: sweeps -------------------------------------------------------------------------------

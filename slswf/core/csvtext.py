@@ -12,8 +12,11 @@ import pandas as pd
 
 def csv_text(table: pd.DataFrame | Mapping[str, np.ndarray], float_format: str = "%.10g") -> str:
     frame = table if isinstance(table, pd.DataFrame) else pd.DataFrame(table)
-    if any(frame[c].dtype.kind not in "iufb" for c in frame.columns) or frame.columns.has_duplicates:
-        return frame.to_csv(index=False, float_format=float_format)  # text or odd columns: pandas' own way
+    plain = (frame.shape[1] > 1 and not isinstance(frame.columns, pd.MultiIndex) and not frame.columns.has_duplicates
+             and all(isinstance(frame[c].dtype, np.dtype) and frame[c].dtype.kind in "iufb" for c in frame.columns)
+             and not any(ch in str(c) for c in frame.columns for ch in ',"\n\r'))
+    if not plain:  # text, nullable or odd columns, one column (pandas quotes an empty field there): pandas' own way
+        return frame.to_csv(index=False, float_format=float_format)
     parts, fmts = [], []
     for name in frame.columns:
         a = frame[name].to_numpy()
@@ -31,11 +34,7 @@ def csv_text(table: pd.DataFrame | Mapping[str, np.ndarray], float_format: str =
         else:
             parts.append(a.tolist())
             fmts.append(float_format)
-    header = ",".join(_quoted(str(c)) for c in frame.columns)
+    header = ",".join(str(c) for c in frame.columns)
     line = ",".join(fmts)
     rows = [line % r for r in zip(*parts)]
     return header + "\n" + "".join(r + "\n" for r in rows)
-
-
-def _quoted(name: str) -> str:
-    return f'"{name}"' if any(ch in name for ch in ',"\n') else name

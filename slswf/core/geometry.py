@@ -139,7 +139,7 @@ class DiscStamps:
         g = self.grid
         owner = np.full(g.nx * g.ny, -1, dtype=np.int64)
         highest = self._top == self._pixel_top()[self.pixel]
-        owner[self.pixel[highest]] = self.particle[highest]  # repeated pixels: the last assignment stays
+        np.maximum.at(owner, self.pixel[highest], self.particle[highest])  # ties: the larger index, whatever the order
         return owner.reshape(g.nx, g.ny)
 
     def local_surface(self) -> np.ndarray:
