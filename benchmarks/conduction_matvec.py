@@ -58,18 +58,21 @@ def step_ms(s, b, out, name) -> float:
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("sizes", nargs="*", type=int, default=[10_000, 100_000])
+    ap.add_argument("--beam-radius", type=float, default=None,
+                    help="m; default 1/12 of the bed's side (a third of the bed under the beam's reach); 200e-6 is the "
+                         "seed paper's beam")
     a = ap.parse_args(argv)
     OUT.mkdir(exist_ok=True)
     rows = []
     for n in a.sizes:
-        s, b = lattice_case(n, OUT)
+        s, b = lattice_case(n, OUT, a.beam_radius)
         pair = s.model_copy(update={"numerics": s.numerics.model_copy(update={"frozen_contacts": "lammps"})})
         case.run(s, OUT / f"matvec-warm-{n}", bed=b)  # the first LAMMPS instance pays its loading
         fast = step_ms(s, b, OUT, f"matvec-slswf-{n}")
         slow = step_ms(pair, b, OUT, f"matvec-pair-{n}")
         model, _ = case.prepare(s, bed=b)
         mv, contacts = matvec_ms(model)
-        rows.append({"particles": b.n, "contacts": contacts, "step_ms_slswf": fast, "step_ms_pair_granular": slow,
+        rows.append({"particles": b.n, "contacts": contacts, "beam_radius_m": s.laser.radius, "step_ms_slswf": fast, "step_ms_pair_granular": slow,
                      "matvec_ms": mv, "ratio_slswf": fast / mv, "ratio_pair_granular": slow / mv,
                      "particle_steps_per_s": b.n / (fast / 1e3), "matvec_contact_steps_per_s": contacts / (mv / 1e3)})
         echo(table(rows[-1:], list(rows[-1])))

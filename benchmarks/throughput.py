@@ -26,9 +26,10 @@ OUT = HERE / "out"
 STEPS = 20
 
 
-def lattice_case(n: int, out: Path):
+def lattice_case(n: int, out: Path, beam_radius: float | None = None):
     """(scene, bed) of the thermal run of about n particles: a lattice bed 5 layers deep, all five
-    thermal effects, one output segment of STEPS steps."""
+    thermal effects, one output segment of STEPS steps; the beam's radius 1/12 of the bed's side
+    (a third of the bed within its reach) unless given."""
     import numpy as np
 
     from slswf import bed as bed_mod
@@ -43,7 +44,7 @@ def lattice_case(n: int, out: Path):
     b.info = {"pour": {"kn": 0.3, "kt": 0.3 * 2 / 7, "restitution": 0.3, "friction": 0.5, "kr": 0.3 * 2 / 7, "rolling_friction": 0.1},
               "stats": {"particles": b.n, "packing_fraction": math.pi / 6}}
     side = side_n * d
-    rl = side / 12  # the beam scales with the bed; v dt = 0.4 r_l; the path (8 r_l) fits in the bed
+    rl = side / 12 if beam_radius is None else beam_radius  # v dt = 0.4 r_l; the path (8 r_l) fits in the bed
     v = 0.4 * rl / 1e-5
     s = scene.load(None, [f"bed.length={side}", f"bed.width={side}", "bed.thickness=0.5e-3",
                           f"laser.path=[[{side / 2 + 4 * rl}, {side / 2}], [{side / 2 - 4 * rl}, {side / 2}]]",
