@@ -154,7 +154,7 @@ class Model:
                                                              f"{per_unit:.3g} W/(m K) at most")
         return chi
 
-    @property
+    @cached_property
     def calibration(self) -> dict:
         """How the contact conductance was set (summary.json `bed`)."""
         m = self.scene.material
