@@ -1,5 +1,5 @@
 """Analysis reads a case folder, never a live engine (so a folder collected from a cluster reads
-like a local one): the dumps (through MDAnalysis), `particles.csv` (per-particle peaks tracked at
+like a local one): the dumps (slswf's own reader; `open_dump` gives MDAnalysis' Universe), `particles.csv` (per-particle peaks tracked at
 every step) and `ledger.csv` (cumulative energies), and gives `timeseries.csv` and the numbers of
 `summary.json`. The enabled effects add their own columns and fields."""
 from __future__ import annotations

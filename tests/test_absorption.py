@@ -216,3 +216,17 @@ def test_surface_split_of_a_separable_beam_is_the_pixel_sum(poured):
             np.testing.assert_allclose(a_rank, a_px[rows], rtol=1e-12, atol=1e-14 * a_px.max())
             assert t_rank == pytest.approx(t_px, rel=1e-11) and r_rank == pytest.approx(r_px, rel=1e-12)
     assert lit[0] and lit[2]  # the corner window may see only the plate
+
+
+def test_a_window_over_gaps_only_reflects_nothing():
+    """Only the plate under the beam: nothing absorbed, all transmitted, reflected exactly 0 (the
+    window's total less the gaps must not round below zero)."""
+    owner = np.full((40, 30), -1, dtype=np.int64)
+    owner[:5, :5] = 0  # one particle in a corner, outside the window below
+    surf = SurfaceExposure(owner, A, 1)
+    rng = np.random.default_rng(5)
+    for _ in range(50):
+        gx, gy = rng.uniform(1e-3, 1.0, 20), rng.uniform(1e-3, 1.0, 17)
+        absorbed, transmitted, reflected = surf.split_separable(10, 30, 8, 25, gx, gy)
+        assert absorbed.tolist() == [0.0] and reflected == 0.0
+        assert transmitted == pytest.approx(gx.sum() * gy.sum(), rel=1e-12)

@@ -188,7 +188,7 @@ def test_auto_output_interval_is_a_hundred_outputs_never_every_step(tmp_path):
     assert len(ts.segments()) <= 2 * OUTPUTS_PER_RUN + 1
     assert auto_steps_per_output(30 * ts.dt, ts.dt) == MIN_STEPS_PER_OUTPUT == 2  # a short run: still not every step
     assert auto_steps_per_output(1e4 * ts.dt, ts.dt) == 100  # 100 outputs, dividing the run
-    assert auto_steps_per_output(10007 * ts.dt, ts.dt) == 101  # a prime run: no divisor near, 100 whole segments and a short one
+    assert auto_steps_per_output(10007 * ts.dt, ts.dt) == 101  # a prime run: no divisor near, 99 whole segments and one of 8 steps
     assert auto_steps_per_output(10010 * ts.dt, ts.dt) == 91  # the largest divisor of 10010 from 51 to 101: 110 whole segments
     # no segment longer than AUTO_SEGMENT_WALL_S by the cost estimate (checkpoints act between segments)
     n_big = 10**6

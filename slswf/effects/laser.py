@@ -83,7 +83,11 @@ class SurfaceExposure:
         absorbed = self.a * np.bincount(who[run_rows[i0]:run_rows[i1]], minlength=n,
                                         weights=_run_sums(run_rows, run_ix, run_j0, run_j1, i0, i1, j0, j1, gx, cum))
         gap = float(_run_sums(self.gap_rows, self.gap_ix, self.gap_j0, self.gap_j1, i0, i1, j0, j1, gx, cum).sum())
-        return absorbed, gap, (1.0 - self.a) * max(float(gx.sum()) * float(cum[-1]) - gap, 0.0)  # only gaps lit: 0, not -1e-17
+        total = float(gx.sum()) * float(cum[-1])
+        lit = total - gap
+        if lit <= 1e-12 * total:  # only gaps under the beam: 0, not the rounding of two sums (+-1e-15)
+            lit = 0.0
+        return absorbed, gap, (1.0 - self.a) * lit
 
     def _runs_of(self, rows: np.ndarray) -> tuple:
         """The runs of the particles in `rows`, their owners as positions in `rows` (kept while the
