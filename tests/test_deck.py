@@ -143,3 +143,18 @@ def test_golden_liggghts_deck():
     if os.environ.get("SLSWF_UPDATE_GOLDEN"):
         golden.write_text(text)
     assert text == golden.read_text()
+
+
+def test_liggghts_refuses_an_auto_cadence_that_cannot_divide_the_run():
+    """163 steps (prime) with output_interval = "auto": no cadence of 2 or more steps divides the
+    run, and the refusal says so instead of asking for an interval the scene never gave."""
+    from slswf.core.errors import SceneError
+    from slswf.engines.liggghts import LiggghtsEngine
+    from slswf.stability import Timestep
+
+    s = small(numerics={"output_interval": "auto"})
+    m = Model(s, lattice_bed(s))
+    with pytest.raises(SceneError, match="no cadence of 2 or more steps divides this run's 163 steps"):
+        LiggghtsEngine(m, Timestep(dt=1e-5, steps_per_output=2, steps=163, limits=(), binding=None))
+    with pytest.raises(SceneError, match="whole number of output intervals"):
+        LiggghtsEngine(Model(small(), lattice_bed(small())), Timestep(dt=1e-5, steps_per_output=2, steps=163, limits=(), binding=None))

@@ -113,6 +113,27 @@ def test_liggghts_agrees_with_lammps_on_a_poured_bed(tmp_path):
     assert (tmp_path / "liggghts" / "in.liggghts").exists() and (tmp_path / "liggghts" / "log.liggghts").exists()
 
 
+@needs_liggghts
+@pytest.mark.parametrize("cadence", ["auto", 3e-4], ids=["auto", "every-3-steps"])
+def test_liggghts_ledger_closes_with_outputs_several_steps_apart(tmp_path, cadence):
+    """fix ave/time with N > 1 samples the steps 1..step, not 0..step: with outputs several steps
+    apart (the default "auto" cadence) the ledger closes and LIGGGHTS absorbs what it absorbs with
+    an output every step (to the one-sample offset of its running mean)."""
+    base = dict(bed={"length": 1.0e-3, "width": 0.6e-3, "thickness": 0.25e-3},
+                laser={"path": [[0.85e-3, 0.3e-3], [0.15e-3, 0.3e-3]], "radius": 100e-6})
+    s = make_scene(**base, numerics={"cooldown": 1e-3, "output_interval": cadence})
+    prep = case.prepare(s)
+    ts = prep[1]
+    assert ts.steps_per_output >= 2 and ts.steps % ts.steps_per_output == 0
+    g = case.run(s, tmp_path / "g", prepared=prep, engine="liggghts")
+    assert g["status"] == "ok", g.get("error")
+    every = make_scene(**base, numerics={"cooldown": 1e-3, "timestep": ts.dt, "output_interval": ts.dt})
+    g1 = case.run(every, tmp_path / "g1", prepared=case.prepare(every, bed=prep[0].bed), engine="liggghts")
+    assert g1["status"] == "ok" and g1["steps"] == g["steps"]
+    assert g["energy"]["laser_absorbed_J"] == pytest.approx(g1["energy"]["laser_absorbed_J"], rel=2e-3)
+    assert g["energy"]["balance_error"] < 1e-3 and g["peak_temperature_K"] == pytest.approx(g1["peak_temperature_K"], rel=1e-9)
+
+
 def test_compare_command_writes_table_and_figure(tmp_path):
     res = CliRunner().invoke(main, ["compare", "--quiet", "--engines", "lammps,reference", "--out", str(tmp_path),
                                     "--set", "bed.length=0.8e-3", "--set", "bed.width=0.5e-3", "--set", "bed.thickness=0.2e-3",

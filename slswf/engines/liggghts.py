@@ -218,6 +218,11 @@ class LiggghtsEngine:
 
     def __init__(self, model: Model, ts: Timestep):
         if ts.steps % ts.steps_per_output:
+            if model.scene.numerics.output_interval == "auto":
+                raise SceneError("numerics.output_interval", f"the liggghts engine needs whole output segments, and with \"auto\" no "
+                                                             f"cadence of 2 or more steps divides this run's {ts.steps} steps of "
+                                                             f"{ts.dt:.3g} s: give numerics.output_interval as a multiple of the "
+                                                             f"step that divides the run, or change numerics.timestep or cooldown")
             raise SceneError("numerics.output_interval", f"the liggghts engine needs the run ({ts.steps} steps) to be a whole "
                                                          f"number of output intervals ({ts.steps_per_output} steps): give "
                                                          f"numerics.output_interval as a whole number of time steps that divides "
@@ -279,8 +284,11 @@ class LiggghtsEngine:
     def _segment(self, r: list[float]) -> Segment:
         step, tmax, tmean, stored = r[:4]
         energies = {}
+        # fix ave/time 1 N N ... ave running: the running mean of the rates over its samples, which are
+        # the steps 0..step for N = 1 but 1..step for N > 1 (its first window of N samples ends at step N)
+        samples = step + 1 if self.ts.steps_per_output == 1 else step
         for term, avg in zip(self.terms, r[4:]):
-            energies[term] = avg * (step + 1) * self.ts.dt  # running mean of the rates over the samples at steps 0..step
+            energies[term] = avg * samples * self.ts.dt
         return Segment(time=step * self.ts.dt, energies=energies, stored=stored, t_max=tmax, t_mean=tmean)
 
     def advance(self, steps: int) -> Segment:
