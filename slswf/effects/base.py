@@ -94,6 +94,15 @@ class OnRank:
         self(rows)
         return self._nonzero
 
+    def where_nonzero(self, rows: np.ndarray, temperature: np.ndarray,
+                      law: Callable[[np.ndarray, np.ndarray], np.ndarray]) -> np.ndarray:
+        """law(values, temperatures) over the particles of `rows` whose value is not zero, 0 for the
+        others (a surface law: only particles seen from above, or touching the plate, have one)."""
+        at = self.nonzero(rows)
+        q = np.zeros(len(rows))
+        q[at] = law(self._local[at], temperature[at])
+        return q
+
 
 @dataclass(frozen=True)
 class LimitContext:

@@ -37,10 +37,7 @@ class Convection(Effect):
         ta = model.scene.environment.chamber_temperature
 
         def rate(s: StepState) -> np.ndarray:
-            lit = g.nonzero(s.rows)  # only particles seen from above meet the gas
-            q = np.zeros(len(s.rows))
-            q[lit] = g(s.rows)[lit] * (ta - s.temperature[lit])
-            return q
+            return g.where_nonzero(s.rows, s.temperature, lambda gi, t: gi * (ta - t))  # only particles seen from above
 
         return rate
 

@@ -53,10 +53,7 @@ class Plate(Effect):
 
         def rate(s: StepState) -> np.ndarray:
             if s.xyz is None:  # a frozen bed: the overlaps the bed was made with (the bottom layer only)
-                touch = g.nonzero(s.rows)
-                q = np.zeros(len(s.rows))
-                q[touch] = g(s.rows)[touch] * (tw - s.temperature[touch])
-                return q
+                return g.where_nonzero(s.rows, s.temperature, lambda gi, t: gi * (tw - t))
             rr = r[s.rows]  # moving particles: the wall's current overlaps, as LAMMPS applies them
             return 2.0 * k * np.sqrt(np.maximum(rr - s.xyz[:, 2], 0.0) * rr) * (tw - s.temperature)
 

@@ -41,12 +41,12 @@ class Radiation(Effect):
         c = OnRank(self.coefficient(model))
         ta4 = model.scene.environment.chamber_temperature ** 4
 
+        def emitted(ci: np.ndarray, t: np.ndarray) -> np.ndarray:
+            t2 = t**2
+            return ci * (ta4 - t2 * t2)
+
         def rate(s: StepState) -> np.ndarray:
-            lit = c.nonzero(s.rows)  # only particles seen from above radiate (buried ones have A_i = 0)
-            t2 = s.temperature[lit] ** 2
-            q = np.zeros(len(s.rows))
-            q[lit] = c(s.rows)[lit] * (ta4 - t2 * t2)
-            return q
+            return c.where_nonzero(s.rows, s.temperature, emitted)  # buried particles have A_i = 0
 
         return rate
 
