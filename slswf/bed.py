@@ -24,7 +24,7 @@ from .core.text import fmt
 from .scene import Scene
 
 BED_FILES = ("bed.data", "bed.json", "in.bed.lammps", "log.bed.lammps")  # a bed folder's files, copied into its cases
-BED_ALGORITHM = 2  # bump when the pouring recipe changes: invalidates cached beds
+BED_ALGORITHM = 3  # bump when the pouring recipe changes: invalidates cached beds
 
 
 @dataclass

@@ -64,6 +64,52 @@ def test_bed_deck_is_separate_and_readable(poured):
     assert (b.folder / "bed.data").read_text().startswith("slswf bed")
 
 
+def _spin_down(tmp_path, deck: str) -> tuple[float, float]:
+    """|omega_z| of two spheres set spinning about the vertical (one on the plate, one resting on
+    a sphere held still below it) after 480 contact times under the pour's contacts, over their
+    initial spin: nothing but twisting friction resists spin about a contact normal."""
+    from slswf.engines.lammps.mpi import new_lammps, working_directory
+
+    r, rho = 50e-6, 1000.0
+    xyz = np.array([[0.2e-3, 0.3e-3, r], [0.45e-3, 0.3e-3, r], [0.45e-3, 0.3e-3, 3 * r]])
+    bed_mod.write_data(tmp_path / "init.data", xyz, np.full(3, r), rho, (0.6e-3, 0.6e-3, 0.4e-3))
+    with working_directory(tmp_path):
+        lmp = new_lammps(log="log.spin")
+        try:
+            lmp.commands_string(deck)
+            lmp.command("group spin id 1 3")
+            lmp.command("group base id 2")
+            lmp.command("fix hold base setforce 0.0 0.0 0.0")
+            lmp.command("velocity spin set 0.0 0.0 0.0")
+            lmp.command("set group spin omega 0.0 0.0 200.0")
+            lmp.command("run 12000")
+            om = lmp.numpy.extract_atom("omega")[: lmp.extract_setting("nlocal")]
+            tag = lmp.numpy.extract_atom("id")[: lmp.extract_setting("nlocal")]
+            z = {int(i): abs(float(o[2])) / 200.0 for i, o in zip(tag, om)}
+        finally:
+            lmp.close()
+    return z[1], z[3]
+
+
+def test_pour_contacts_stop_a_sphere_spinning_on_its_contact(tmp_path):
+    """The pour settles until every sphere is at rest; spin about a contact normal is resisted by
+    twisting friction only (pair and walls), without which a few spheres spun (and, on a tilted
+    contact, rolled round in circles) for ~0.1 s of the Table 1 pour and held its end."""
+    from slswf.engines.lammps.pour import pour_deck, pour_parameters
+
+    s = make_scene(bed=small_bed_fields(), laser={"path": [[0.1e-3, 0.3e-3], [0.5e-3, 0.3e-3]]})
+    params = pour_parameters(s, np.full(10, 50e-6))
+    deck = pour_deck(s, params)
+    contact_lines = [ln for ln in deck.splitlines() if ln.startswith(("pair_coeff", "fix")) and "hooke" in ln]
+    assert len(contact_lines) == 4 and all("twisting marshall" in ln for ln in contact_lines)
+    assert 12000 * params["timestep"] > 400 * params["contact_time"]
+    on_plate, on_sphere = _spin_down(tmp_path, deck)
+    # measured: 0.08 and 0.55 (Marshall's twisting torque is small: mu_t times the contact radius)
+    assert on_plate < 0.2 and on_sphere < 0.8
+    free_plate, free_sphere = _spin_down(tmp_path, deck.replace(" twisting marshall", ""))
+    assert free_plate > 0.99 and free_sphere > 0.99  # without it the spin stays
+
+
 # --- deposited beds (bed.packing = "deposited") ----------------------------------------------------
 
 def _supports(xyz: np.ndarray, r: np.ndarray, i: int, tol: float) -> int:

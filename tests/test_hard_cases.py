@@ -54,8 +54,21 @@ def test_small_particles(tmp_path):
     assert summary["particles"] > 100
     assert_bounded(model, ledger, parts)
     assert summary["energy"]["balance_error"] < 1e-2
-    # the small particles' thermal limit, scaling with R^2, now binds or nearly so
-    assert min(l.dt_max for l in limits(model) if "conduction" in l.effect) < 20 * summary["timestep_s"]
+    # the small particles' thermal limit scales with R^2: the same bed at 50 um has a limit
+    # (50/12)^2 = 17x longer (exactly: capacity ~ R^3, contact conductance 2 k a ~ R)
+    from slswf.model import Model
+
+    k = 50e-6 / 12e-6
+    big = bed_mod.from_arrays(model.bed.xyz * k, model.bed.radius * k, model.bed.density, folder=tmp_path / "big")
+    scaled = make_scene(bed={"length": 0.25e-3 * k, "width": 0.25e-3 * k, "thickness": 0.06e-3 * k, "particle_radius": 50e-6},
+                        laser={"radius": 50e-6 * k, "power": 1.0, "path": [[0.2e-3 * k, 0.125e-3 * k], [0.05e-3 * k, 0.125e-3 * k]]},
+                        numerics={"cooldown": 5e-4})
+
+    def conduction_limit(m):
+        return next(l.dt_max for l in limits(m) if l.effect == "conduction")
+
+    assert conduction_limit(model) == pytest.approx(conduction_limit(Model(scaled, big)) / k**2, rel=1e-9)
+    assert conduction_limit(model) < 30 * summary["timestep_s"]  # and comes within reach of the beam's step
 
 
 def polydisperse_bed(tmp_path, ratio=10.0):

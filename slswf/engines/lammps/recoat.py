@@ -35,7 +35,7 @@ from .mpi import new_lammps, working_directory
 from .pour import pour_parameters
 
 SPREAD_EXCESS = 1.0  # powder brought in, over what fills the previous surface up to the blade's edge at 0.58 solid fraction
-SPREAD_ALGORITHM = 2  # bump when the recipe changes: invalidates cached spreads
+SPREAD_ALGORITHM = 3  # bump when the recipe changes: invalidates cached spreads
 MAX_SETTLE = 5e-3  # s of settling after the blade has passed, at most (its last largest speed is recorded)
 
 
