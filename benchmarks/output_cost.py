@@ -1,7 +1,9 @@
 """What output costs on a large bed: the whole case (engine, analysis, figures) per step at about
 1e5 particles, with a dump frame and a timeseries row after every step (the old default whenever
 the stable step reached the output interval) against the default cadence (numerics.output_interval
-= "auto": 100 outputs per run, at least 2 steps apart), and without dumps.
+= "auto": 100 outputs per run, at least 2 steps apart) with a full dump frame at every output, with
+the default dump cadence (output.dump_interval = "auto": at most 2e6 particle-frames; the melt
+record at every output either way), and without dumps.
 
     python benchmarks/output_cost.py [N] [--steps STEPS]   (default 100000 particles, 200 steps)"""
 from __future__ import annotations
@@ -23,9 +25,11 @@ def main(argv=None):
     dt = float(s.numerics.timestep)
     k = a.steps / round(s.total_time / dt)
     s = s.model_copy(update={"laser": s.laser.model_copy(update={"speed": s.laser.speed / k})})
+    auto = case.prepare(s.model_copy(update={"numerics": s.numerics.model_copy(update={"output_interval": "auto"})}), bed=b)[1]
     variants = {
-        "every step, dumps": {"numerics": {"output_interval": dt}, "output": {"dumps": True}},
-        "auto, dumps": {"numerics": {"output_interval": "auto"}, "output": {"dumps": True}},
+        "every step, dumps every output": {"numerics": {"output_interval": dt}, "output": {"dumps": True, "dump_interval": dt}},
+        "auto, dumps every output": {"numerics": {"output_interval": "auto"}, "output": {"dumps": True, "dump_interval": auto.output_interval}},
+        "auto, auto dumps": {"numerics": {"output_interval": "auto"}, "output": {"dumps": True, "dump_interval": "auto"}},
         "auto, no dumps": {"numerics": {"output_interval": "auto"}, "output": {"dumps": False}},
     }
     rows = []
@@ -37,6 +41,7 @@ def main(argv=None):
         t = summ["timing"]
         whole = t["engine_s"] + t["analysis_s"] + t["figures_s"]
         rows.append({"output": name, "particles": summ["particles"], "steps": summ["steps"], "outputs": len(prep[1].segments()),
+                     "steps_per_dump": prep[1].steps_per_dump if v.output.dumps else None,
                      "engine_s": t["engine_s"], "analysis_s": t["analysis_s"], "figures_s": t["figures_s"],
                      "whole_ms_per_step": 1e3 * whole / summ["steps"], "engine_ms_per_step": 1e3 * t["engine_s"] / summ["steps"],
                      "peak_K": summ["peak_temperature_K"]})

@@ -12,6 +12,7 @@ from io import StringIO
 from itertools import islice
 from functools import cached_property
 from pathlib import Path
+from typing import Callable, Collection, Iterator
 
 import numpy as np
 import pandas as pd
@@ -51,17 +52,15 @@ def open_dump(path: Path):
         return mda.Universe(str(path), format="LAMMPSDUMP", additional_columns=["temperature"])
 
 
-def read_dump(path: Path, dt: float) -> list[Frame]:
-    """Frames of a LAMMPS text dump with id, x, y, z and temperature columns (any order, any others),
-    sorted by atom id. Each frame's atom block goes through pandas' C parser: 6x faster than
-    MDAnalysis' reader (0.12 s against 0.75 s a frame at 1e5 atoms), the same numbers (tested
-    against it); `open_dump` gives MDAnalysis' Universe of the same file."""
-    frames = []
+def _dump_blocks(path: Path, need: tuple[str, ...], keep: Callable[[int], bool] | None = None) -> Iterator[tuple[int, pd.DataFrame | None]]:
+    """(step, atoms sorted by id) per frame of a LAMMPS text dump holding the columns `need`
+    (any order, any others); (step, None) for the frames `keep` turns down (read past, not
+    parsed). Each kept frame's atom block goes through pandas' C parser."""
     with open(path) as fh:
         while True:
             line = fh.readline()
             if not line:
-                return frames
+                return
             if not line.startswith("ITEM: TIMESTEP"):
                 raise ValueError(f"{path}: not a LAMMPS text dump (expected 'ITEM: TIMESTEP', read {line.strip()[:40]!r})")
             step = int(fh.readline())
@@ -71,12 +70,46 @@ def read_dump(path: Path, dt: float) -> list[Frame]:
             for _ in range(3):
                 fh.readline()
             columns = fh.readline().split()[2:]  # ITEM: ATOMS id type ...
+            if keep is not None and not keep(step):
+                if sum(1 for _ in islice(fh, n)) != n:
+                    raise ValueError(f"{path}: frame at step {step} is cut short (a truncated file?)")
+                yield step, None
+                continue
             block = "".join(islice(fh, n))
             data = pd.read_csv(StringIO(block), sep=r"\s+", header=None, names=columns, engine="c") if n else pd.DataFrame(columns=columns)
-            if len(data) != n or data[["id", "x", "y", "z", "temperature"]].isna().to_numpy().any():
+            if len(data) != n or not set(need) <= set(columns) or data[list(need)].isna().to_numpy().any():
                 raise ValueError(f"{path}: frame at step {step} has {len(data)} atoms of {n} or missing values (a truncated file?)")
-            data = data.sort_values("id", kind="stable")
-            frames.append(Frame(step, step * dt, data["temperature"].to_numpy(float), data[["x", "y", "z"]].to_numpy(float)))
+            yield step, data.sort_values("id", kind="stable")
+
+
+def read_dump(path: Path, dt: float, steps: Collection[int] | None = None) -> list[Frame]:
+    """Frames of a LAMMPS text dump with id, x, y, z and temperature columns (any order, any others),
+    sorted by atom id (only those at `steps`, where given): 6x faster than MDAnalysis' reader
+    (0.12 s against 0.75 s a frame at 1e5 atoms), the same numbers (tested against it);
+    `open_dump` gives MDAnalysis' Universe of the same file."""
+    keep = None if steps is None else set(steps).__contains__
+    return [Frame(step, step * dt, d["temperature"].to_numpy(float), d[["x", "y", "z"]].to_numpy(float))
+            for step, d in _dump_blocks(path, ("id", "x", "y", "z", "temperature"), keep) if d is not None]
+
+
+def dump_steps(path: Path) -> list[int]:
+    """The steps of a LAMMPS text dump's frames, read past without parsing them."""
+    return [step for step, _ in _dump_blocks(path, (), lambda step: False)]
+
+
+def read_melt_record(path: Path, dt: float, n: int) -> list[Frame]:
+    """The melt record (melt.lammpstrj: at every output the particles at or above the record
+    threshold) as frames of all `n` particles: temperature -inf and position NaN for the others."""
+    frames = []
+    for step, d in _dump_blocks(path, ("id", "x", "y", "z", "temperature")):
+        rows = d["id"].to_numpy(np.int64) - 1
+        if len(rows) and (rows.min() < 0 or rows.max() >= n):
+            raise ValueError(f"{path}: frame at step {step} names particle {int(rows.max()) + 1} of a bed of {n}")
+        temperature, xyz = np.full(n, -np.inf), np.full((n, 3), np.nan)
+        temperature[rows] = d["temperature"].to_numpy(float)
+        xyz[rows] = d[["x", "y", "z"]].to_numpy(float)
+        frames.append(Frame(step, step * dt, temperature, xyz))
+    return frames
 
 
 class Case:
@@ -112,6 +145,26 @@ class Case:
     def frames(self) -> list[Frame]:
         dump = self.folder / "dump.lammpstrj"
         return read_dump(dump, self.dt) if dump.exists() else []
+
+    def frames_near(self, times: list[float]) -> list[Frame]:
+        """The full dump frame nearest each time (only those are read; [] without a dump)."""
+        if "frames" in self.__dict__:  # read already
+            have = self.frames
+            return [min(have, key=lambda f: abs(f.time - t)) for t in times] if have else []
+        dump = self.folder / "dump.lammpstrj"
+        steps = dump_steps(dump) if dump.exists() else []
+        if not steps:
+            return []
+        want = [min(steps, key=lambda s: abs(s * self.dt - t)) for t in times]
+        by_step = {f.step: f for f in read_dump(dump, self.dt, want)}
+        return [by_step[s] for s in want]
+
+    @cached_property
+    def melt_frames(self) -> list[Frame]:
+        """The melt record's frames (every output; only the particles at or above record_threshold
+        have temperatures), or [] where the folder has none (engines that do not write it)."""
+        record = self.folder / "melt.lammpstrj"
+        return read_melt_record(record, self.dt, len(self.particles)) if record.exists() else []
 
     @property
     def radius(self) -> np.ndarray:
@@ -174,7 +227,8 @@ class Case:
 
     def timeseries(self) -> pd.DataFrame:
         path = BeamPath(self.scene.laser)
-        by_time = {round(f.time / self.dt): f for f in self.frames}
+        # the melt record where there is one (every output, a few hundred particles each), else the full frames
+        by_time = {round(f.time / self.dt): f for f in (self.melt_frames or self.frames)}
         t_fused = self.particles["time_fused_s"].to_numpy()
         frozen = not any(e.moves_atoms for e in self.effects)  # every frame at the final positions
         rows = []

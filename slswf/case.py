@@ -30,8 +30,8 @@ from .stability import Timestep, check_scene, choose
 # files a run writes; a rerun into the same folder removes them first, so that nothing stale
 # (above all an old "ok" summary) stands beside new results
 # the files a resumed run goes on writing (the rest it writes anew at the end)
-RESUMED_FILES = ["in.lammps", "log.lammps", "dump.lammpstrj", "bed.bpm.data"]
-RUN_FILES = ["timeseries.csv", "tracks.csv", "ledger.csv", "particles.csv", "dump.lammpstrj", "run.json", "traceback.txt",
+RESUMED_FILES = ["in.lammps", "log.lammps", "dump.lammpstrj", "melt.lammpstrj", "bed.bpm.data"]
+RUN_FILES = ["timeseries.csv", "tracks.csv", "ledger.csv", "particles.csv", "dump.lammpstrj", "melt.lammpstrj", "run.json", "traceback.txt",
              "in.lammps", "log.lammps", "bed.bpm.data", "in.liggghts", "log.liggghts", "stdout.liggghts", "dump.liggghts",
              "exposure.liggghts", "bed.liggghts.data", "reference.json"]
 

@@ -5,6 +5,7 @@ identifiers reach a deck (a LAMMPS deck can run shell commands)."""
 from __future__ import annotations
 
 from .core.text import fmt, fragment, template
+from .effects import record_threshold
 from .effects.mechanics import contact_law
 from .model import Model
 from .stability import Timestep
@@ -48,6 +49,21 @@ def effect_properties(model: Model) -> list[str]:
     return [p for e in model.effects for p in e.properties]
 
 
+MELT_RECORD = "id x y z c_T[1]"  # melt.lammpstrj's columns (T renamed temperature)
+
+
+def melt_record_modify(model: Model) -> str:
+    """The dump_modify keywords of the melt record: only the particles at or above the threshold."""
+    return f"colname c_T[1] temperature sort id format float %.10g thresh c_T[1] >= {fmt(record_threshold(model.scene))}"
+
+
+def melt_record(model: Model, ts: Timestep) -> str:
+    """The melt record: at every output, the particles at or above record_threshold (a few hundred
+    lines where a full frame has every particle), which is all timeseries.csv needs."""
+    return (f"dump            melt all custom {ts.steps_per_output} melt.lammpstrj {MELT_RECORD}\n"
+            f"dump_modify     melt {melt_record_modify(model)}\n")
+
+
 def run_deck(model: Model, ts: Timestep, version: str = "") -> str:
     """The heating run's deck for (scene, bed) with the chosen time step."""
     s = model.scene
@@ -55,10 +71,10 @@ def run_deck(model: Model, ts: Timestep, version: str = "") -> str:
     props = "".join(f" d_{t}" for t in terms + effect_properties(model))
     columns = " ".join(f"c_track[{i + 2}]" for i in range(1 + len(terms)))  # stored, then each term
     frozen = model.frozen
-    dump = ""
+    dump = melt_record(model, ts)
     if s.output.dumps:
-        dump = (
-            f"dump            field all custom {ts.steps_per_output} dump.lammpstrj id type radius x y z c_T[1]\n"
+        dump += (
+            f"dump            field all custom {ts.steps_per_dump} dump.lammpstrj id type radius x y z c_T[1]\n"
             "dump_modify     field colname c_T[1] temperature sort id format float %.10g\n"
         )
     atom_style, read_data = ATOM_STYLES[model.atom_style]

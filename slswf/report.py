@@ -54,11 +54,10 @@ def _top_view(ax, case: Case, temperature: np.ndarray, vmin: float, vmax: float,
 def draw_temperature_field(case: Case):
     """Top view at mid-scan and at the end of the scan (like the seed paper's Fig. 9); None
     without dumps."""
-    if not case.frames:
+    t_scan = case.scene.laser.scan_time if case.scene.effects.laser else case.simulated_time
+    frames = case.frames_near([t_scan / 2, t_scan])
+    if not frames:
         return None
-    t_scan = case.scene.laser.scan_time if case.scene.effects.laser else case.frames[-1].time
-    times = [t_scan / 2, t_scan]
-    frames = [min(case.frames, key=lambda f: abs(f.time - t)) for t in times]
     vmin = case.scene.bed.temperature
     vmax = max(float(f.temperature.max()) for f in frames)
     b = case.scene.bed

@@ -240,7 +240,12 @@ class LayersBase(_Model):
 
 
 class OutputBase(_Model):
-    dumps: bool = True  # LAMMPS dump every output interval (OVITO reads it)
+    dumps: bool = True  # LAMMPS dump of every particle (OVITO reads it), every dump_interval
+    # s between full dump frames, a whole number of output intervals; "auto": every output while the
+    # frames hold at most stability.DUMP_ATOM_FRAMES particle-frames (~200 MB of text), else every
+    # k-th. The particles at or above the melt-pool threshold go to melt.lammpstrj at every output
+    # either way: timeseries.csv needs only that record.
+    dump_interval: Annotated[Union[Literal["auto"], float], BeforeValidator(_timestep)] = "auto"
     vtk: bool = False  # the dump frames also as a VTK series, vtk/particles.pvd (ParaView)
     movie: bool = False  # figures/temperature_field.gif: the field from above at every dump frame
     figures: bool = True  # the case's PNG figures (a sweep draws its own comparison figures either way)

@@ -50,10 +50,15 @@ class Timestep:
     steps: int  # the run ends at its stated time: the last segment may be shorter than the others
     limits: tuple[Limit, ...]
     binding: Limit | None
+    outputs_per_dump: int = 1  # a full dump frame every this many outputs (output.dump_interval)
 
     @property
     def output_interval(self) -> float:
         return self.dt * self.steps_per_output
+
+    @property
+    def steps_per_dump(self) -> int:
+        return self.steps_per_output * self.outputs_per_dump
 
     def segments(self) -> list[int]:
         """Steps of each run segment (one output each)."""
@@ -134,6 +139,25 @@ def auto_steps_per_output(total_time: float, dt: float, particles: int = 0) -> i
     return k
 
 
+DUMP_ATOM_FRAMES = 2_000_000  # output.dump_interval = "auto": at most this many particle-frames (~100 bytes each)
+
+
+def outputs_per_dump(scene: Scene, dt: float, steps: int, steps_per_output: int, particles: int) -> int:
+    """Outputs between full dump frames: output.dump_interval over the output interval (refused
+    unless a whole number of them), or for "auto" 1 while every output's frame fits in
+    DUMP_ATOM_FRAMES particle-frames (the first frame included), else the fewest that fit."""
+    interval = scene.output.dump_interval
+    if interval == "auto":
+        frames = math.ceil(steps / steps_per_output) + 1
+        return max(1, math.ceil(frames * particles / DUMP_ATOM_FRAMES))
+    output = dt * steps_per_output
+    k = round(float(interval) / output)
+    if k < 1 or abs(k * output - float(interval)) > 1e-6 * float(interval):
+        raise SceneError("output.dump_interval", f"{float(interval):.6g} s is not a whole number of output intervals "
+                                                 f"({output:.6g} s here): use a multiple of it, or \"auto\"")
+    return k
+
+
 def choose(model: Model) -> Timestep:
     """The time step: the scene's (refused above any limit), or safety_factor x the smallest limit;
     with an explicit output interval an auto step is shortened so that it divides the interval."""
@@ -160,12 +184,14 @@ def choose(model: Model) -> Timestep:
         why = f"the step is set by effect '{binding.effect}': {binding.reason}" if binding else "the step is numerics.timestep"
         raise SceneError("numerics.max_steps", f"the run ({s.total_time:.3g} s) needs {steps} steps of {dt:.3g} s ({why}), "
                                                f"above the limit {s.numerics.max_steps}; raise it, or change what sets the step")
-    return Timestep(dt=dt, steps_per_output=n_out, steps=steps, limits=tuple(lims), binding=binding)
+    return Timestep(dt=dt, steps_per_output=n_out, steps=steps, limits=tuple(lims), binding=binding,
+                    outputs_per_dump=outputs_per_dump(s, dt, steps, n_out, model.bed.n))
 
 
 def table(ts: Timestep) -> str:
     rows = [f"{'effect':<40} {'dt limit (s)':>12}  reason"]
     for l in sorted(ts.limits, key=lambda l: l.dt_max):
         rows.append(f"{l.effect:<40} {l.dt_max:>12.4g}  {l.reason}")
-    rows.append(f"{'chosen time step':<40} {ts.dt:>12.4g}  {ts.steps} steps, output every {ts.steps_per_output}")
+    dumps = f", dump every {ts.steps_per_dump}" if ts.outputs_per_dump > 1 else ""
+    rows.append(f"{'chosen time step':<40} {ts.dt:>12.4g}  {ts.steps} steps, output every {ts.steps_per_output}{dumps}")
     return "\n".join(rows)

@@ -8,7 +8,7 @@ import pandas as pd
 import pytest
 
 from slswf import case
-from slswf.analysis import TIMESERIES_COLUMNS, read_dump
+from slswf.analysis import TIMESERIES_COLUMNS, Case, dump_steps, read_dump, read_melt_record
 
 from .conftest import make_scene
 
@@ -109,6 +109,80 @@ def test_dump_reader_refuses_what_is_not_a_whole_dump(tmp_path):
     (tmp_path / "junk").write_text("hello\n")
     with pytest.raises(ValueError, match="not a LAMMPS text dump"):
         read_dump(tmp_path / "junk", 1e-5)
+
+
+def _small(**output):
+    return make_scene(bed={"length": 1.0e-3, "width": 0.6e-3, "thickness": 0.2e-3},
+                      laser={"path": [[0.8e-3, 0.3e-3], [0.2e-3, 0.3e-3]], "radius": 100e-6},
+                      numerics={"cooldown": 1e-3, "output_interval": 1e-4}, output={"figures": False, **output})
+
+
+def test_melt_record_gives_the_timeseries_without_full_dumps(finished, tmp_path):
+    """melt.lammpstrj holds, at every output, the particles at or above the melt-pool threshold:
+    the timeseries is the same whether full dump frames come every output, every third, or not
+    at all, and the same as the one computed from the full frames themselves."""
+    s, out, summary = finished
+    every = pd.read_csv(out / "timeseries.csv")
+    assert (every["melt_particles"] > 0).any()  # the test can see a difference
+    melt = read_melt_record(out / "melt.lammpstrj", summary["timestep_s"], summary["particles"])
+    assert len(melt) == len(every)
+    full = read_dump(out / "dump.lammpstrj", summary["timestep_s"])
+    for m, f in zip(melt, full):
+        on = f.temperature >= s.material.sintering_temperature
+        assert m.step == f.step and np.array_equal(np.isfinite(m.temperature), on)
+        assert np.array_equal(m.temperature[on], f.temperature[on]) and np.array_equal(m.xyz[on], f.xyz[on])
+    # the same case analysed from its full frames alone (an engine without the record)
+    (out / "melt.lammpstrj").rename(tmp_path / "melt.lammpstrj")
+    try:
+        from_frames = Case(out).timeseries()
+    finally:
+        (tmp_path / "melt.lammpstrj").rename(out / "melt.lammpstrj")
+    pd.testing.assert_frame_equal(from_frames, every)
+
+    sparse = case.run(_small(dump_interval=3e-4), tmp_path / "sparse")
+    none = case.run(_small(dumps=False), tmp_path / "none")
+    explicit = case.run(_small(), tmp_path / "explicit")  # "auto": every output on a bed this small
+    base = pd.read_csv(tmp_path / "explicit" / "timeseries.csv")
+    assert (base["melt_particles"] > 0).any()
+    for name in ("sparse", "none"):
+        pd.testing.assert_frame_equal(pd.read_csv(tmp_path / name / "timeseries.csv"), base)
+    steps = [f.step for f in read_dump(tmp_path / "sparse" / "dump.lammpstrj", sparse["timestep_s"])]
+    every_step = [f.step for f in read_dump(tmp_path / "explicit" / "dump.lammpstrj", explicit["timestep_s"])]
+    k = 3 * round(1e-4 / sparse["timestep_s"])
+    assert steps == [n for n in every_step if n % k == 0] + ([every_step[-1]] if every_step[-1] % k else [])
+    assert not (tmp_path / "none" / "dump.lammpstrj").exists() and none["status"] == "ok"
+    # a frame of the sparse dump equals the full dump's frame at that step
+    a = {f.step: f for f in read_dump(tmp_path / "explicit" / "dump.lammpstrj", explicit["timestep_s"])}
+    for f in read_dump(tmp_path / "sparse" / "dump.lammpstrj", sparse["timestep_s"]):
+        assert np.array_equal(f.temperature, a[f.step].temperature)
+
+
+def test_auto_dump_interval_bounds_the_dump_size():
+    from slswf.stability import DUMP_ATOM_FRAMES, outputs_per_dump
+
+    s = _small()
+    assert outputs_per_dump(s, 1e-5, 1000, 10, 1662) == 1  # 101 frames of 1662 particles
+    k = outputs_per_dump(s, 1e-5, 1000, 10, 100_000)  # 101 frames of 1e5 particles: 1e7
+    assert k == 6 and (1000 // (10 * k) + 1) * 100_000 <= DUMP_ATOM_FRAMES * 1.01
+    assert outputs_per_dump(make_scene(output={"dump_interval": 5e-4}), 1e-5, 1000, 10, 100) == 5
+
+
+def test_a_dump_interval_that_is_not_whole_outputs_is_refused(tmp_path):
+    from slswf.core.errors import SceneError
+
+    with pytest.raises(SceneError, match=r"output.dump_interval.*whole number of output intervals"):
+        case.run(_small(dump_interval=2.5e-4), tmp_path / "c")
+    assert not (tmp_path / "c" / "summary.json").exists()
+
+
+def test_frames_near_reads_only_the_frames_asked_for(finished):
+    s, out, summary = finished
+    c = Case(out)
+    steps = dump_steps(out / "dump.lammpstrj")
+    assert steps == [f.step for f in read_dump(out / "dump.lammpstrj", summary["timestep_s"])]
+    near = c.frames_near([0.0, 1e9])
+    assert [f.step for f in near] == [steps[0], steps[-1]] and "frames" not in c.__dict__
+    assert np.array_equal(near[1].temperature, c.frames[-1].temperature)
 
 
 def test_continuous_bead_needs_one_connected_group_over_the_whole_track():

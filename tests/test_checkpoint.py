@@ -67,7 +67,8 @@ def assert_same_run(a: Path, b: Path, rel: float = 0.0) -> None:
         assert np.array_equal(np.isnan(xv), np.isnan(yv)), name
         ok = ~np.isnan(xv)
         assert np.all(np.abs(xv[ok] - yv[ok]) <= rel * np.maximum(np.abs(xv[ok]), 1e-300)), name
-    assert (a / "dump.lammpstrj").read_text() == (b / "dump.lammpstrj").read_text()
+    for name in ("dump.lammpstrj", "melt.lammpstrj"):
+        assert (a / name).read_text() == (b / name).read_text(), name
     sa, sb = (json.loads((p / "summary.json").read_text()) for p in (a, b))
     assert sb["status"] == "ok", sb["error"]
     for k in ("peak_temperature_K", "time_of_peak_s", "fused", "energy", "melt"):
@@ -75,15 +76,16 @@ def assert_same_run(a: Path, b: Path, rel: float = 0.0) -> None:
             assert sb[k] == (pytest.approx(sa[k], rel=rel) if rel else sa[k]), k
 
 
-def test_kill_9_mid_run_then_rerun_equals_an_uninterrupted_run(tmp_path):
+@pytest.mark.parametrize("dumps", [[], ["--set", "output.dump_interval=7e-4"]], ids=["dump-every-output", "dump-every-7th"])
+def test_kill_9_mid_run_then_rerun_equals_an_uninterrupted_run(tmp_path, dumps):
     whole = tmp_path / "whole"
-    run_in_process(MELTING, whole)
+    run_in_process([*MELTING, *dumps], whole)
     cut = tmp_path / "cut"
-    rc = stop_at_segment(slswf_process([*MELTING, *EVERY_OUTPUT, "--out", str(cut)]), cut, 30, signal.SIGKILL)
+    rc = stop_at_segment(slswf_process([*MELTING, *dumps, *EVERY_OUTPUT, "--out", str(cut)]), cut, 30, signal.SIGKILL)
     assert rc == -signal.SIGKILL
     assert not (cut / "summary.json").exists() and (cut / "checkpoint" / "restart.lammps").is_file()
     step = json.loads((cut / "checkpoint" / "state.json").read_text())["step"]
-    res = CliRunner().invoke(main, ["run", "--quiet", *MELTING, *EVERY_OUTPUT, "--out", str(cut)])
+    res = CliRunner().invoke(main, ["run", "--quiet", *MELTING, *dumps, *EVERY_OUTPUT, "--out", str(cut)])
     assert res.exit_code == 0 and "continued from the checkpoint at step" in res.output, res.output + res.stderr
     info = json.loads((cut / "run.json").read_text())
     assert info["resumed_from_step"] >= step > 0

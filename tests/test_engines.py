@@ -47,9 +47,31 @@ def both(tmp_path, engine, scene=None, bed=None):
     return a, b, pd.read_csv(tmp_path / "lammps" / "particles.csv"), pd.read_csv(tmp_path / engine / "particles.csv")
 
 
+def timeseries_from_full_frames(folder):
+    """The case's timeseries computed from its full dump frames (its melt record set aside)."""
+    from slswf.analysis import Case
+
+    record = folder / "melt.lammpstrj"
+    aside = folder / "melt.aside"
+    record.rename(aside)
+    try:
+        return Case(folder).timeseries()
+    finally:
+        aside.rename(record)
+
+
+def assert_melt_record_gives_the_timeseries(folder):
+    ts = pd.read_csv(folder / "timeseries.csv")
+    assert (ts["melt_particles"] > 0).any()  # the comparison can fail
+    pd.testing.assert_frame_equal(timeseries_from_full_frames(folder), ts)
+
+
 def test_reference_engine_matches_lammps_to_round_off(tmp_path):
     a, b, pa, pb = both(tmp_path, "reference")
     assert b["engine"] == "reference"
+    assert_melt_record_gives_the_timeseries(tmp_path / "reference")
+    ta, tb = (pd.read_csv(tmp_path / n / "timeseries.csv") for n in ("lammps", "reference"))
+    assert ta["melt_particles"].tolist() == tb["melt_particles"].tolist()
     assert b["peak_temperature_K"] == pytest.approx(a["peak_temperature_K"], rel=1e-10)
     assert b["fused"] == a["fused"]
     np.testing.assert_allclose(pb["peak_temperature_K"], pa["peak_temperature_K"], rtol=1e-10)
@@ -111,6 +133,7 @@ def test_liggghts_agrees_with_lammps_on_a_poured_bed(tmp_path):
     assert g["fused"]["particles"] == pytest.approx(a["fused"]["particles"], rel=0.02)
     assert g["energy"]["balance_error"] < 1e-2
     assert (tmp_path / "liggghts" / "in.liggghts").exists() and (tmp_path / "liggghts" / "log.liggghts").exists()
+    assert_melt_record_gives_the_timeseries(tmp_path / "liggghts")
 
 
 @needs_liggghts

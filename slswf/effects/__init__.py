@@ -50,5 +50,12 @@ def fusion_temperature(scene: Any) -> float:
     return fusion_temperature_of(enabled(scene), scene)
 
 
+def record_threshold(scene: Any) -> float:
+    """The lowest temperature a timeseries column counts from: the melt pool's (the sintering
+    temperature) and the fusion temperature (melting's molten_particles). The particles at or above
+    it are recorded at every output (melt.lammpstrj), so the timeseries needs no full dump."""
+    return min(scene.material.sintering_temperature, fusion_temperature(scene))
+
+
 __all__ = ["REGISTRY", "NAMES", "LEDGER_TERMS", "LOSSES", "SOURCES", "SIDE_TERMS", "LEDGER_COLUMNS", "Effect", "EngineAccess",
-           "Law", "Limit", "LimitContext", "SegmentWork", "StepState", "Storage", "enabled", "fusion_temperature", "thermal_limit"]
+           "Law", "Limit", "LimitContext", "SegmentWork", "StepState", "Storage", "enabled", "fusion_temperature", "record_threshold", "thermal_limit"]

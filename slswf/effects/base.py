@@ -273,6 +273,10 @@ class Effect:
         return {}
 
     def frame_columns(self, case: "Case", frame: "Frame | None") -> dict[str, float]:
+        """Its timeseries columns at one output. `frame` holds the temperatures of the particles at
+        or above record_threshold (the melt record; -inf for the others), or every particle's (a
+        full dump frame, where the melt record is missing), or is None (neither): a column must
+        count only particles at or above that threshold."""
         return {}
 
     def summary(self, case: "Case") -> dict[str, Any]:

@@ -38,7 +38,7 @@ from ..effects import REGISTRY, fusion_temperature
 from ..model import Model
 from ..stability import Timestep
 from .base import Final, Segment, surface_absorption_only
-from .records import Guard, fused_times, initial_segment, write_dump_frame
+from .records import DumpFiles, Guard, fused_times, initial_segment
 
 ENGINE = "liggghts"
 BINARY = "liggghts"
@@ -299,9 +299,12 @@ class LiggghtsEngine:
         return seg
 
     def finish(self) -> Final:
-        with open(self.folder / "dump.lammpstrj", "w") as fh:  # the contract's dump, converted
+        files = DumpFiles(self.folder, self.model, self.ts)  # the contract's dump and melt record, converted
+        try:
             for step, d in self.frames:
-                write_dump_frame(fh, step, d[:, 0], d[:, 2], d[:, 3:6], d[:, 6])
+                files.write(step, d[:, 0], d[:, 2], d[:, 3:6], d[:, 6])
+        finally:
+            files.close()
         last = self.frames[-1][1]
         for step, d in self.frames:  # post hoc: LIGGGHTS cannot call our guard every step
             self.guard.check(d[:, 6], step * self.ts.dt)

@@ -4,8 +4,8 @@
   observed at every step on arrays the engine owns (numpy views of LAMMPS per-atom properties, or
   plain arrays).
 - `Guard`: temperatures that are numerically impossible stop the run with a clear error.
-- `ledger_row`, `write_ledger`, `write_particles`, `write_dump_frame`: the case-folder files an
-  engine's results become (the output contract, README "Output contract")."""
+- `ledger_row`, `write_ledger`, `write_particles`, `write_dump_frame`, `DumpFiles`: the case-folder
+  files an engine's results become (the output contract, README "Output contract")."""
 from __future__ import annotations
 
 from pathlib import Path
@@ -16,9 +16,9 @@ import pandas as pd
 
 from ..core.csvtext import csv_text
 from ..core.errors import RunError
-from ..effects import LEDGER_COLUMNS, LEDGER_TERMS, LOSSES, SIDE_TERMS, fusion_temperature
+from ..effects import LEDGER_COLUMNS, LEDGER_TERMS, LOSSES, SIDE_TERMS, fusion_temperature, record_threshold
 from ..model import Model
-from ..stability import temperature_bounds
+from ..stability import Timestep, temperature_bounds
 from .base import Final, Segment
 
 NOT_FUSED = -1.0  # the per-atom sentinel of "never fused" (NaN in particles.csv)
@@ -157,3 +157,39 @@ def write_dump_frame(fh: IO[str], step: int, ids: np.ndarray, radius: np.ndarray
     fh.write("ITEM: ATOMS id type radius x y z temperature\n")
     fh.write("".join(f"{int(k)} 1 {rk:.10g} {x:.10g} {y:.10g} {z:.10g} {t:.10g}\n"
                      for k, (x, y, z), t, rk in zip(ids, xyz, temperature, radius)))
+
+
+def write_melt_frame(fh: IO[str], step: int, ids: np.ndarray, xyz: np.ndarray, temperature: np.ndarray, threshold: float) -> None:
+    """One frame of the melt record (melt.lammpstrj: id x y z temperature of the particles at or
+    above `threshold`), as LAMMPS writes it with dump_modify thresh."""
+    on = temperature >= threshold
+    ids, xyz, temperature = ids[on], xyz[on], temperature[on]
+    order = np.argsort(ids, kind="stable")
+    fh.write(f"ITEM: TIMESTEP\n{step}\nITEM: NUMBER OF ATOMS\n{len(ids)}\nITEM: BOX BOUNDS ff ff ff\n")
+    for _ in range(3):
+        fh.write("0 0\n")
+    fh.write("ITEM: ATOMS id x y z temperature\n")
+    fh.write("".join(f"{int(k)} {x:.10g} {y:.10g} {z:.10g} {t:.10g}\n" for k, (x, y, z), t in zip(ids[order], xyz[order], temperature[order])))
+
+
+class DumpFiles:
+    """The contract's dump (every particle, every ts.steps_per_dump steps and at the run's end) and
+    the melt record (every output), for engines whose own output is not a LAMMPS dump."""
+
+    def __init__(self, folder: Path, model: Model, ts: Timestep):
+        self.ts, self.threshold = ts, record_threshold(model.scene)
+        self.melt: IO[str] | None = open(Path(folder) / "melt.lammpstrj", "w")
+        self.dump: IO[str] | None = open(Path(folder) / "dump.lammpstrj", "w") if model.scene.output.dumps else None
+
+    def write(self, step: int, ids: np.ndarray, radius: np.ndarray, xyz: np.ndarray, temperature: np.ndarray) -> None:
+        """The output at `step` (every output of the run, the first and the last included)."""
+        if self.melt is not None:
+            write_melt_frame(self.melt, step, ids, xyz, temperature, self.threshold)
+        if self.dump is not None and (step % self.ts.steps_per_dump == 0 or step >= self.ts.steps):
+            write_dump_frame(self.dump, step, ids, radius, xyz, temperature)
+
+    def close(self) -> None:
+        for fh in (self.melt, self.dump):
+            if fh is not None:
+                fh.close()
+        self.melt = self.dump = None

@@ -25,7 +25,7 @@ from ..effects.mechanics import contact_law
 from ..model import Model
 from ..stability import Timestep
 from .base import Final, Segment, surface_absorption_only
-from .records import Guard, Tracker, fused_times, initial_segment, write_dump_frame
+from .records import DumpFiles, Guard, Tracker, fused_times, initial_segment
 
 
 def cell_list_pairs(xyz: np.ndarray, radius: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -124,9 +124,8 @@ class ReferenceEngine:
         self.active = {TERM[n] for n in self.eff if TERM.get(n)}
         self.transmitted = self.reflected = self.outside = 0.0
         self.step = 0
-        self.dump = open(self.folder / "dump.lammpstrj", "w") if s.output.dumps else None
-        if self.dump:
-            write_dump_frame(self.dump, 0, np.arange(1, m.bed.n + 1), m.bed.radius, self.xyz, self.T)
+        self.dump = DumpFiles(self.folder, m, self.ts)
+        self.dump.write(0, np.arange(1, m.bed.n + 1), m.bed.radius, self.xyz, self.T)
         return initial_segment(m)
 
     def _beam(self, t0: float, t1: float, t_mid: float) -> np.ndarray:
@@ -199,8 +198,7 @@ class ReferenceEngine:
             self.guard.check(self.T, t_now)
             tr = self.track
             self.tracker.observe(self.T, t_now, tr["tpeak"], tr["tpeak_time"], tr["tfused"])
-        if self.dump:
-            write_dump_frame(self.dump, self.step, np.arange(1, m.bed.n + 1), r, self.xyz, self.T)
+        self.dump.write(self.step, np.arange(1, m.bed.n + 1), r, self.xyz, self.T)
         return Segment(time=self.step * ts.dt, energies=dict(self.energy), stored=float(np.sum(C * (self.T - m.t_initial))),
                        t_max=float(self.T.max()), t_mean=float(self.T.mean()), side={"laser_transmitted_J": self.transmitted, "laser_reflected_J": self.reflected,
                                                                                   "laser_outside_J": self.outside})

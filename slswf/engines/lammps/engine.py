@@ -23,7 +23,7 @@ from ... import __version__
 from ...bed import data_box, write_data
 from ...casefolder import atomic_write
 from ...core.errors import RunError
-from ...deck import DATA_FILES, effect_properties, ledger_terms, resume_deck, run_deck
+from ...deck import DATA_FILES, MELT_RECORD, effect_properties, ledger_terms, melt_record_modify, resume_deck, run_deck
 from ...effects import REGISTRY, StepState
 from ...model import Model
 from ...stability import Timestep
@@ -177,8 +177,10 @@ class LammpsEngine:
         self.step = self._last_step = int(state["step"])
         self.side = {k: float(v) for k, v in state["side"].items()}
         self._open(folder, log="none")
-        if self.rank == 0 and self.model.scene.output.dumps:
-            truncate_dump(Path(folder) / "dump.lammpstrj", self.step)
+        if self.rank == 0:
+            truncate_dump(Path(folder) / "melt.lammpstrj", self.step)
+            if self.model.scene.output.dumps:
+                truncate_dump(Path(folder) / "dump.lammpstrj", self.step)
         self.lmp.command("log log.lammps append")
         self.lmp.commands_string(resume_deck(run_deck(self.model, self.ts, __version__), f"{name}/restart.lammps"))
         if int(self.lmp.extract_global("ntimestep")) != self.step:
@@ -259,7 +261,9 @@ class LammpsEngine:
 
     def finish(self) -> Final:
         lmp = self.lmp
-        if self.model.scene.output.dumps and self.step % self.ts.steps_per_output:  # the shorter last segment's frame
+        if self.step % self.ts.steps_per_output:  # the shorter last segment's output
+            lmp.command(f"write_dump all custom melt.lammpstrj {MELT_RECORD} modify {melt_record_modify(self.model)} append yes")
+        if self.model.scene.output.dumps and self.step % self.ts.steps_per_dump:  # the last state, between full frames
             lmp.command("write_dump all custom dump.lammpstrj id type radius x y z c_T[1] modify sort id format float %.10g "
                         "colname c_T[1] temperature append yes")
         # the last temperatures are seen by no further callback
