@@ -250,16 +250,18 @@ def test_disc_stamps_give_the_union_area_of_any_subset_the_owners_and_the_surfac
     xyz = np.column_stack([rng.uniform(0, 1e-3, 300), rng.uniform(0, 0.6e-3, 300), rng.uniform(0, 2e-4, 300)])
     r = rng.uniform(20e-6, 60e-6, 300)
     stamps = DiscStamps(grid, xyz, r)
-    for frac in (0.0, 0.1, 0.5, 1.0):
+    px, py = np.meshgrid(grid.xc, grid.yc, indexing="ij")
+    rho2 = (px.ravel()[:, None] - xyz[:, 0]) ** 2 + (py.ravel()[:, None] - xyz[:, 1]) ** 2  # (pixels, particles)
+    inside = rho2 <= r**2
+    for frac in (0.0, 0.01, 0.05, 0.1, 0.5, 1.0):  # a few particles' pixels only, or a pass over all (above 1/8)
         chosen = rng.random(300) < frac
         assert stamps.area(chosen) == disc_union_area(grid, xyz[chosen], r[chosen])
+        np.testing.assert_array_equal(stamps.mask(chosen).ravel(), inside[:, chosen].any(axis=1))
+        assert sorted(stamps.pixels(chosen)) == sorted(stamps.pixel[chosen[stamps.particle]])
     from slswf.core.geometry import ray_cast
 
     np.testing.assert_array_equal(stamps.owner(), ray_cast(grid, xyz, r))
     # the local surface by brute force: every pixel centre against every sphere
-    px, py = np.meshgrid(grid.xc, grid.yc, indexing="ij")
-    rho2 = (px.ravel()[:, None] - xyz[:, 0]) ** 2 + (py.ravel()[:, None] - xyz[:, 1]) ** 2  # (pixels, particles)
-    inside = rho2 <= r**2
     hit = np.where(inside, xyz[:, 2] + np.sqrt(np.maximum(r**2 - rho2, 0.0)), -np.inf).max(axis=1)
     expected = np.array([hit[inside[:, i]].max() for i in range(len(r))])
     np.testing.assert_allclose(stamps.local_surface(), expected, rtol=0, atol=1e-15)

@@ -292,8 +292,8 @@ def deposit(radii: np.ndarray, length: float, width: float, rng: np.random.Gener
 
     Frictionless rolling makes a denser packing than the frictional LAMMPS pour (measured on the
     Table 1 bed after the settle: solid fraction 0.534 against 0.498, mean coordination 4.7
-    against 3.7); stopping rolls at a friction angle came closer (0.493) but left packings that
-    LAMMPS took as long to settle as a pour. A sphere whose moves went wrong in round-off and
+    against 3.75); stopping rolls at a friction angle came closer (0.493) but left packings that
+    LAMMPS took as long to settle as a pour (measured before the pour had twisting friction). A sphere whose moves went wrong in round-off and
     left it overlapping another is dropped again on top (checked; an overlap would explode in
     the settle)."""
     radii = np.asarray(radii, float)

@@ -114,16 +114,39 @@ class DiscStamps:
         self.particle = np.concatenate([p[0] for p in parts]) if parts else np.zeros(0, np.int64)
         self.pixel = np.concatenate([p[1] for p in parts]) if parts else np.zeros(0, np.int64)
         self._top = np.concatenate([p[2] for p in parts]) if parts else np.zeros(0)  # where the ray meets the sphere
+        # _stamp yields the pixels particle by particle: particle i's are start[i]:start[i + 1]
+        self.start = np.searchsorted(self.particle, np.arange(self.n + 1))
+
+    def pixels(self, chosen: np.ndarray) -> np.ndarray:
+        """The flat pixels of the discs of the particles where `chosen` (bool, by particle) is set,
+        with repeats: a pass over those particles' pixels only (a melt pool of a few hundred
+        particles on a bed of 1e5: 0.1 ms, where a pass over every pixel takes 30 ms)."""
+        which = np.flatnonzero(chosen)
+        if len(which) > self.n // 8:  # most of the bed: one pass over every pixel is cheaper
+            return self.pixel[chosen[self.particle]]
+        first, counts = self.start[which], self.start[which + 1] - self.start[which]
+        total = int(counts.sum())
+        offset = np.arange(total) - np.repeat(np.cumsum(counts) - counts, counts)
+        return self.pixel[np.repeat(first, counts) + offset]
 
     def mask(self, chosen: np.ndarray) -> np.ndarray:
         """The pixels (nx, ny) inside the discs of the particles where `chosen` (bool, by particle) is set."""
         mask = np.zeros(self.grid.nx * self.grid.ny, dtype=bool)
-        mask[self.pixel[chosen[self.particle]]] = True
+        mask[self.pixels(chosen)] = True
         return mask.reshape(self.grid.nx, self.grid.ny)
 
     def area(self, chosen: np.ndarray) -> float:
         """Area of the union of the discs of the particles where `chosen` is set."""
-        return float(self.mask(chosen).sum()) * self.grid.h**2
+        px = self.pixels(chosen)
+        cells = self.grid.nx * self.grid.ny
+        if 4 * len(px) >= cells:  # many pixels: mark them on the grid
+            mask = np.zeros(cells, dtype=bool)
+            mask[px] = True
+            count = int(np.count_nonzero(mask))
+        else:  # a few on a large grid: count the distinct ones
+            s = np.sort(px)
+            count = int(len(s) > 0) + int(np.count_nonzero(s[1:] != s[:-1]))
+        return float(count) * self.grid.h**2
 
     def _pixel_top(self) -> np.ndarray:
         """The highest point each vertical ray meets (-inf: none), by pixel."""

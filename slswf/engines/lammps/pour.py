@@ -1,7 +1,8 @@
 """The LAMMPS pour that makes a bed (deck lammps_inputs/bed.lmp). `bed.packing = "poured"`:
 particles start on a loose jittered lattice, fall under gravity onto the build plate inside four side walls, and settle with
-damped Hooke contacts (seed paper eq. 2-3, 8) until every particle is slower than 0.1 % of
-sqrt(g r). `"deposited"`: particles are first dropped and rolled one by one into a stable
+damped Hooke contacts (seed paper eq. 2-3, 8), Coulomb, rolling and twisting friction (the last
+stops spin about a contact normal, which otherwise kept a few spheres moving long after the rest)
+until every particle is slower than 0.1 % of sqrt(g r). `"deposited"`: particles are first dropped and rolled one by one into a stable
 random packing (slswf/core/deposition.py), and the same LAMMPS contacts settle it under gravity
 until at rest, from a few contact times on. The stiffness is numerical: static overlaps ~0.2 % of
 r at the bottom of the bed."""
