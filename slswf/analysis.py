@@ -77,7 +77,10 @@ def _dump_blocks(path: Path, need: tuple[str, ...], keep: Callable[[int], bool] 
                 continue
             block = "".join(islice(fh, n))
             data = pd.read_csv(StringIO(block), sep=r"\s+", header=None, names=columns, engine="c") if n else pd.DataFrame(columns=columns)
-            if len(data) != n or not set(need) <= set(columns) or data[list(need)].isna().to_numpy().any():
+            missing = [c for c in need if c not in columns]
+            if missing:
+                raise ValueError(f"{path}: frame at step {step} has no column {missing[0]!r} (columns: {' '.join(columns)})")
+            if len(data) != n or data[list(need)].isna().to_numpy().any():
                 raise ValueError(f"{path}: frame at step {step} has {len(data)} atoms of {n} or missing values (a truncated file?)")
             yield step, data.sort_values("id", kind="stable")
 
@@ -97,19 +100,34 @@ def dump_steps(path: Path) -> list[int]:
     return [step for step, _ in _dump_blocks(path, (), lambda step: False)]
 
 
-def read_melt_record(path: Path, dt: float, n: int) -> list[Frame]:
+@dataclass
+class MeltRecord:
+    """One output of the melt record: the particles at or above the record threshold, by index."""
+    step: int
+    time: float
+    rows: np.ndarray  # particle indices (id - 1), ascending
+    temperature: np.ndarray
+    xyz: np.ndarray
+
+    def frame(self, n: int) -> Frame:
+        """As a frame of all `n` particles: temperature -inf and position NaN for the others (made
+        when asked: kept whole, the frames of a large bed would need outputs x n x 32 bytes)."""
+        temperature, xyz = np.full(n, -np.inf), np.full((n, 3), np.nan)
+        temperature[self.rows], xyz[self.rows] = self.temperature, self.xyz
+        return Frame(self.step, self.time, temperature, xyz)
+
+
+def read_melt_record(path: Path, dt: float, n: int) -> list[MeltRecord]:
     """The melt record (melt.lammpstrj: at every output the particles at or above the record
-    threshold) as frames of all `n` particles: temperature -inf and position NaN for the others."""
-    frames = []
+    threshold) of a bed of `n` particles."""
+    records = []
     for step, d in _dump_blocks(path, ("id", "x", "y", "z", "temperature")):
         rows = d["id"].to_numpy(np.int64) - 1
-        if len(rows) and (rows.min() < 0 or rows.max() >= n):
-            raise ValueError(f"{path}: frame at step {step} names particle {int(rows.max()) + 1} of a bed of {n}")
-        temperature, xyz = np.full(n, -np.inf), np.full((n, 3), np.nan)
-        temperature[rows] = d["temperature"].to_numpy(float)
-        xyz[rows] = d[["x", "y", "z"]].to_numpy(float)
-        frames.append(Frame(step, step * dt, temperature, xyz))
-    return frames
+        bad = rows[(rows < 0) | (rows >= n)]
+        if len(bad):
+            raise ValueError(f"{path}: frame at step {step} names particle {int(bad[0]) + 1}, not one of the bed's 1..{n}")
+        records.append(MeltRecord(step, step * dt, rows, d["temperature"].to_numpy(float), d[["x", "y", "z"]].to_numpy(float)))
+    return records
 
 
 class Case:
@@ -160,9 +178,9 @@ class Case:
         return [by_step[s] for s in want]
 
     @cached_property
-    def melt_frames(self) -> list[Frame]:
-        """The melt record's frames (every output; only the particles at or above record_threshold
-        have temperatures), or [] where the folder has none (engines that do not write it)."""
+    def melt_records(self) -> list[MeltRecord]:
+        """The melt record (every output: the particles at or above record_threshold), or [] where
+        the folder has none (older case folders)."""
         record = self.folder / "melt.lammpstrj"
         return read_melt_record(record, self.dt, len(self.particles)) if record.exists() else []
 
@@ -227,14 +245,19 @@ class Case:
 
     def timeseries(self) -> pd.DataFrame:
         path = BeamPath(self.scene.laser)
-        # the melt record where there is one (every output, a few hundred particles each), else the full frames
-        by_time = {round(f.time / self.dt): f for f in (self.melt_frames or self.frames)}
+        # each output from the melt record (only the particles at or above the threshold), an output
+        # it lacks from the full frames (a folder without the record)
+        records = {r.step: r for r in self.melt_records}
+        n = len(self.particles)
+        steps = [round(float(x) / self.dt) for x in self.ledger["time_s"]]
+        full = {f.step: f for f in self.frames} if any(s not in records for s in steps) else {}
         t_fused = self.particles["time_fused_s"].to_numpy()
         frozen = not any(e.moves_atoms for e in self.effects)  # every frame at the final positions
         rows = []
         for _, led in self.ledger.iterrows():
             t = float(led["time_s"])
-            f = by_time.get(round(t / self.dt))
+            step = round(t / self.dt)
+            f = records[step].frame(n) if step in records else full.get(step)
             bx, by = path.position(t) if self.scene.effects.laser else (math.nan, math.nan)
             if f is not None:
                 melt = f.temperature >= self.ts_sinter

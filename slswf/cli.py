@@ -349,7 +349,8 @@ def check(scene, overrides):
     click.echo("\n".join("# " + ln for ln in stability.table(ts).splitlines()))
     n, outputs = model.bed.n, len(ts.segments())
     wall = stability.estimated_wall(ts.steps, outputs, n)
-    click.echo(f"# estimated cost: {n * ts.steps:.3g} particle-steps in {outputs} outputs, about {wall:.2g} s wall on one core")
+    click.echo(f"# estimated cost: {n * ts.steps:.3g} particle-steps in {outputs} output{'s' if outputs != 1 else ''}, "
+               f"about {wall:.2g} s wall on one core")
 
 
 if __name__ == "__main__":

@@ -30,8 +30,11 @@ def ladder(scene_path, overrides: list[str], vary: str | None) -> tuple[str, lis
         raise SceneError("--vary", "takes key.path=v1,v2,... (coarse to fine; the last is the reference)")
     key, vals = vary.split("=", 1)
     values = parse_list(vals, key.strip())
-    if len(values) < 2 or not all(isinstance(v, (int, float)) for v in values):
-        raise SceneError(key.strip(), "needs at least two numbers")
+    words = [v for v in values if isinstance(v, bool) or not isinstance(v, (int, float))]
+    if words:
+        raise SceneError(key.strip(), f"--vary takes numbers only, a ladder from coarse to fine: {words[0]!r} is not one")
+    if len(values) < 2:
+        raise SceneError(key.strip(), "--vary needs at least two values, from coarse to fine (the last is the reference)")
     return key.strip(), values
 
 

@@ -5,7 +5,7 @@ identifiers reach a deck (a LAMMPS deck can run shell commands)."""
 from __future__ import annotations
 
 from .core.text import fmt, fragment, template
-from .effects import record_threshold
+from .effects import record_cut, record_threshold
 from .effects.mechanics import contact_law
 from .model import Model
 from .stability import Timestep
@@ -54,13 +54,16 @@ MELT_RECORD = "id x y z c_T[1]"  # melt.lammpstrj's columns (T renamed temperatu
 
 def melt_record_modify(model: Model) -> str:
     """The dump_modify keywords of the melt record: only the particles at or above the threshold."""
-    return f"colname c_T[1] temperature sort id format float %.10g thresh c_T[1] >= {fmt(record_threshold(model.scene))}"
+    return f"colname c_T[1] temperature sort id format float %.10g thresh c_T[1] >= {fmt(record_cut(model.scene))}"
 
 
 def melt_record(model: Model, ts: Timestep) -> str:
-    """The melt record: at every output, the particles at or above record_threshold (a few hundred
-    lines where a full frame has every particle), which is all timeseries.csv needs."""
-    return (f"dump            melt all custom {ts.steps_per_output} melt.lammpstrj {MELT_RECORD}\n"
+    """The melt record: at every output, the particles at or above record_threshold (the melt
+    pool: a few hundred lines on the Table 1 case where a full frame has 1662; every particle when
+    the threshold is near the preheat), which is all timeseries.csv needs."""
+    return (f"# melt record: the particles at or above {fmt(record_threshold(model.scene))} K at every output (cut 1e-9 below it:\n"
+            "# a full frame's 10 digits may round a particle up to the threshold)\n"
+            f"dump            melt all custom {ts.steps_per_output} melt.lammpstrj {MELT_RECORD}\n"
             f"dump_modify     melt {melt_record_modify(model)}\n")
 
 

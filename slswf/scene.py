@@ -10,7 +10,7 @@ import copy
 import math
 import tomllib
 from pathlib import Path
-from typing import Annotated, Any, Literal, Optional, Union
+from typing import Annotated, Any, Literal, Optional, Union, get_args, get_origin
 
 import tomli_w
 from pydantic import (BaseModel, BeforeValidator, ConfigDict, Field, ValidationError, ValidationInfo, create_model, field_validator,
@@ -42,10 +42,13 @@ class _Model(BaseModel):
     def _no_coercion(cls, v: Any, info: ValidationInfo) -> Any:
         """true is not a number, "yes" is not true: no coercion between booleans, numbers and text
         (unit strings are converted to numbers by the field's own validator, after this)."""
-        wants_bool = cls.model_fields[info.field_name].annotation is bool
+        annotation = cls.model_fields[info.field_name].annotation
+        wants_bool = annotation is bool
         if wants_bool and not isinstance(v, bool):
             raise ValueError(f"must be true or false (got {v!r})")
         if not wants_bool and isinstance(v, bool):
+            if get_origin(annotation) is Literal:  # a choice of words: name them
+                raise ValueError(f"must be one of {', '.join(repr(c) for c in get_args(annotation))}, not {str(v).lower()}")
             raise ValueError(f"must be a number or text, not {str(v).lower()}")
         return v
 
@@ -208,7 +211,8 @@ class NumericsBase(_Model):
     timestep: Annotated[Union[Literal["auto"], float], BeforeValidator(_timestep)] = "auto"
     safety_factor: Annotated[float, Field(gt=0, le=1)] = 0.5
     cooldown: Time = 2e-3
-    # s between outputs (dump frames, timeseries and ledger rows); "auto": OUTPUTS_PER_RUN per run, at
+    # s between outputs (timeseries and ledger rows, the melt record; full dump frames every
+    # output.dump_interval); "auto": OUTPUTS_PER_RUN per run, at
     # least 2 steps apart, and the time step is then the stable one itself (no rounding to the interval)
     output_interval: Annotated[Union[Literal["auto"], float], BeforeValidator(_timestep)] = "auto"
     max_steps: Annotated[int, Field(gt=0)] = 5_000_000

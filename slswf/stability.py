@@ -51,6 +51,7 @@ class Timestep:
     limits: tuple[Limit, ...]
     binding: Limit | None
     outputs_per_dump: int = 1  # a full dump frame every this many outputs (output.dump_interval)
+    dumps: bool = True  # output.dumps: full frames at all
 
     @property
     def output_interval(self) -> float:
@@ -104,7 +105,15 @@ def _refuse_above(dt: float, lims: list[Limit]) -> None:
 
 
 def check_scene(scene: Scene) -> None:
-    """Refuse an explicit step above a limit the scene alone fixes (the beam's), before a bed is made."""
+    """Refuse what the scene alone shows wrong, before a bed is made: an explicit step above a
+    limit the scene fixes (the beam's), a dump interval that is not whole outputs."""
+    interval = scene.numerics.output_interval
+    dump = scene.output.dump_interval
+    if dump != "auto" and interval != "auto":  # with an "auto" interval slswf takes the nearest multiple
+        k = round(float(dump) / interval)
+        if k < 1 or abs(k * interval - float(dump)) > 1e-6 * float(dump):
+            raise SceneError("output.dump_interval", f"{float(dump)!r} s is not a whole number of output intervals "
+                                                     f"(numerics.output_interval = {interval!r} s): use a multiple of it, or \"auto\"")
     if scene.numerics.timestep == "auto":
         return
     lims = [l for e in enabled(scene) for l in e.scene_limits(scene)]
@@ -115,7 +124,8 @@ OUTPUTS_PER_RUN = 100  # numerics.output_interval = "auto": about this many outp
 MIN_STEPS_PER_OUTPUT = 2  # ... never one every step unless a scene asks (an output costs far more than a step) ...
 AUTO_SEGMENT_WALL_S = 30.0  # ... and no segment longer than this by the cost estimate: checkpoints and signals act between segments
 # the cost estimate (measured on the 2-core development machine, README "What accuracy costs"):
-# per step LAMMPS plus slswf's callback, per output the segment set-up, dump and ledger
+# per step LAMMPS plus slswf's callback, per output the segment set-up, melt record, ledger and a
+# full dump frame (an upper bound where output.dump_interval spaces the frames out)
 STEP_WALL_S = (0.3e-3, 0.55e-6)  # s: fixed, per particle
 OUTPUT_WALL_S = (2.5e-3, 1.0e-6)
 
@@ -142,20 +152,24 @@ def auto_steps_per_output(total_time: float, dt: float, particles: int = 0) -> i
 DUMP_ATOM_FRAMES = 2_000_000  # output.dump_interval = "auto": at most this many particle-frames (~100 bytes each)
 
 
+def dump_frames(steps: int, steps_per_dump: int) -> int:
+    """Full frames a run writes: every steps_per_dump steps from the first, and the last state."""
+    return steps // steps_per_dump + 1 + (1 if steps % steps_per_dump else 0)
+
+
 def outputs_per_dump(scene: Scene, dt: float, steps: int, steps_per_output: int, particles: int) -> int:
-    """Outputs between full dump frames: output.dump_interval over the output interval (refused
-    unless a whole number of them), or for "auto" 1 while every output's frame fits in
-    DUMP_ATOM_FRAMES particle-frames (the first frame included), else the fewest that fit."""
+    """Outputs between full dump frames. "auto": 1 while every output's frame fits in
+    DUMP_ATOM_FRAMES particle-frames (first and last frames counted), else the fewest that fit
+    (the first and last frames are written whatever the budget). Seconds: the nearest whole number
+    of output intervals (check_scene refuses one that is not, where the interval is explicit)."""
     interval = scene.output.dump_interval
+    outputs = math.ceil(steps / steps_per_output)
     if interval == "auto":
-        frames = math.ceil(steps / steps_per_output) + 1
-        return max(1, math.ceil(frames * particles / DUMP_ATOM_FRAMES))
-    output = dt * steps_per_output
-    k = round(float(interval) / output)
-    if k < 1 or abs(k * output - float(interval)) > 1e-6 * float(interval):
-        raise SceneError("output.dump_interval", f"{float(interval):.6g} s is not a whole number of output intervals "
-                                                 f"({output:.6g} s here): use a multiple of it, or \"auto\"")
-    return k
+        k = max(1, math.ceil((outputs + 1) * particles / DUMP_ATOM_FRAMES))
+        while k < outputs and dump_frames(steps, k * steps_per_output) * particles > DUMP_ATOM_FRAMES:
+            k += 1
+        return min(k, max(1, outputs))
+    return max(1, round(float(interval) / (dt * steps_per_output)))
 
 
 def choose(model: Model) -> Timestep:
@@ -165,6 +179,8 @@ def choose(model: Model) -> Timestep:
     lims = limits(model)
     binding = min(lims, key=lambda l: l.dt_max) if lims else None
     interval = s.numerics.output_interval
+    check_scene(s)
+    dt0 = math.nan
     if s.numerics.timestep == "auto":
         # the step when no effect limits it (a run of no length still takes one step)
         free = interval if interval != "auto" else (s.total_time / OUTPUTS_PER_RUN if s.total_time > 0 else 1e-4)
@@ -180,18 +196,25 @@ def choose(model: Model) -> Timestep:
         _refuse_above(dt, lims)
         n_out = auto_steps_per_output(s.total_time, dt, model.bed.n) if interval == "auto" else max(1, round(interval / dt))
     steps = max(1, math.ceil(s.total_time / dt - 1e-9))
+    n_out = min(n_out, steps)  # an interval longer than the run: one output, at its end
     if steps > s.numerics.max_steps:
-        why = f"the step is set by effect '{binding.effect}': {binding.reason}" if binding else "the step is numerics.timestep"
-        raise SceneError("numerics.max_steps", f"the run ({s.total_time:.3g} s) needs {steps} steps of {dt:.3g} s ({why}), "
+        if s.numerics.timestep != "auto":
+            why = "the step is numerics.timestep"
+        elif interval != "auto" and (binding is None or interval < dt0):
+            why = f"the step is numerics.output_interval, shorter than the stable step" + (f" {dt0:.3g} s" if binding else "")
+        else:
+            why = f"the step is set by effect '{binding.effect}': {binding.reason}"
+        count = f"{steps}" if steps < 10**12 else f"{float(steps):.3g}"
+        raise SceneError("numerics.max_steps", f"the run ({s.total_time:.3g} s) needs {count} steps of {dt:.3g} s ({why}), "
                                                f"above the limit {s.numerics.max_steps}; raise it, or change what sets the step")
     return Timestep(dt=dt, steps_per_output=n_out, steps=steps, limits=tuple(lims), binding=binding,
-                    outputs_per_dump=outputs_per_dump(s, dt, steps, n_out, model.bed.n))
+                    outputs_per_dump=outputs_per_dump(s, dt, steps, n_out, model.bed.n), dumps=s.output.dumps)
 
 
 def table(ts: Timestep) -> str:
     rows = [f"{'effect':<40} {'dt limit (s)':>12}  reason"]
     for l in sorted(ts.limits, key=lambda l: l.dt_max):
         rows.append(f"{l.effect:<40} {l.dt_max:>12.4g}  {l.reason}")
-    dumps = f", dump every {ts.steps_per_dump}" if ts.outputs_per_dump > 1 else ""
+    dumps = f", dump every {ts.steps_per_dump}" if ts.outputs_per_dump > 1 and ts.dumps else ""
     rows.append(f"{'chosen time step':<40} {ts.dt:>12.4g}  {ts.steps} steps, output every {ts.steps_per_output}{dumps}")
     return "\n".join(rows)

@@ -27,6 +27,7 @@ from .core.progress import bar as progress_bar
 from .core.paths import check_path
 from .effects import REGISTRY
 from .engines import build_bed
+from .stability import check_scene
 
 SWEEP_COLUMNS = ["power_W", "speed_m_s", "status", "peak_temperature_K", "peak_temperature_C", "fused_particles",
                  "fused_area_m2", "fused_width_m", "fused_depth_m", "energy_balance_error", "wall_time_s", "case_dir"]
@@ -173,6 +174,8 @@ def run(scene_path: str | None, out: Path, points: list[Point], scenes: list[sce
 
 
 def _run(out: Path, points: list[Point], scenes: list[scene_mod.Scene], jobs: int | None, force: bool, progress: bool) -> pd.DataFrame:
+    for s in scenes:  # what the scene alone shows wrong, at any grid point, before any bed is poured
+        check_scene(s)
     beds: dict[str, bed_mod.BedData] = {}
     for s in scenes:  # each distinct bed is poured once, here, before any case runs
         key = bed_mod.bed_key(s)

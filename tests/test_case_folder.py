@@ -109,6 +109,11 @@ def test_dump_reader_refuses_what_is_not_a_whole_dump(tmp_path):
     (tmp_path / "junk").write_text("hello\n")
     with pytest.raises(ValueError, match="not a LAMMPS text dump"):
         read_dump(tmp_path / "junk", 1e-5)
+    (tmp_path / "no_t").write_text(good.replace(" temperature", "") + "2 0.5 0.5 0.5\n1 0.1 0.2 0.3\n")
+    with pytest.raises(ValueError, match="has no column 'temperature'"):
+        read_dump(tmp_path / "no_t", 1e-5)
+    with pytest.raises(ValueError, match="names particle 2, not one of the bed's 1..1"):
+        read_melt_record(tmp_path / "ok", 1e-5, 1)
 
 
 def _small(**output):
@@ -124,10 +129,10 @@ def test_melt_record_gives_the_timeseries_without_full_dumps(finished, tmp_path)
     s, out, summary = finished
     every = pd.read_csv(out / "timeseries.csv")
     assert (every["melt_particles"] > 0).any()  # the test can see a difference
-    melt = read_melt_record(out / "melt.lammpstrj", summary["timestep_s"], summary["particles"])
-    assert len(melt) == len(every)
+    records = read_melt_record(out / "melt.lammpstrj", summary["timestep_s"], summary["particles"])
+    assert len(records) == len(every)
     full = read_dump(out / "dump.lammpstrj", summary["timestep_s"])
-    for m, f in zip(melt, full):
+    for m, f in zip((r.frame(summary["particles"]) for r in records), full):
         on = f.temperature >= s.material.sintering_temperature
         assert m.step == f.step and np.array_equal(np.isfinite(m.temperature), on)
         assert np.array_equal(m.temperature[on], f.temperature[on]) and np.array_equal(m.xyz[on], f.xyz[on])
@@ -141,38 +146,69 @@ def test_melt_record_gives_the_timeseries_without_full_dumps(finished, tmp_path)
 
     sparse = case.run(_small(dump_interval=3e-4), tmp_path / "sparse")
     none = case.run(_small(dumps=False), tmp_path / "none")
-    explicit = case.run(_small(), tmp_path / "explicit")  # "auto": every output on a bed this small
-    base = pd.read_csv(tmp_path / "explicit" / "timeseries.csv")
+    auto = case.run(_small(), tmp_path / "auto")  # dump_interval "auto": every output on a bed this small
+    base = pd.read_csv(tmp_path / "auto" / "timeseries.csv")
     assert (base["melt_particles"] > 0).any()
     for name in ("sparse", "none"):
         pd.testing.assert_frame_equal(pd.read_csv(tmp_path / name / "timeseries.csv"), base)
     steps = [f.step for f in read_dump(tmp_path / "sparse" / "dump.lammpstrj", sparse["timestep_s"])]
-    every_step = [f.step for f in read_dump(tmp_path / "explicit" / "dump.lammpstrj", explicit["timestep_s"])]
+    every_step = [f.step for f in read_dump(tmp_path / "auto" / "dump.lammpstrj", auto["timestep_s"])]
     k = 3 * round(1e-4 / sparse["timestep_s"])
     assert steps == [n for n in every_step if n % k == 0] + ([every_step[-1]] if every_step[-1] % k else [])
     assert not (tmp_path / "none" / "dump.lammpstrj").exists() and none["status"] == "ok"
     # a frame of the sparse dump equals the full dump's frame at that step
-    a = {f.step: f for f in read_dump(tmp_path / "explicit" / "dump.lammpstrj", explicit["timestep_s"])}
+    a = {f.step: f for f in read_dump(tmp_path / "auto" / "dump.lammpstrj", auto["timestep_s"])}
     for f in read_dump(tmp_path / "sparse" / "dump.lammpstrj", sparse["timestep_s"]):
         assert np.array_equal(f.temperature, a[f.step].temperature)
 
 
-def test_auto_dump_interval_bounds_the_dump_size():
-    from slswf.stability import DUMP_ATOM_FRAMES, outputs_per_dump
+@pytest.mark.parametrize("steps,every,n", [(1000, 10, 1662), (1000, 10, 100_000), (1000, 10, 400_000), (990, 10, 300_000),
+                                           (1000, 10, 1_000_000), (1001, 7, 250_000), (50, 1, 3_000_000)])
+def test_auto_dump_interval_bounds_the_dump_size(steps, every, n):
+    """"auto": every output while the frames (the first and the last counted) hold at most
+    DUMP_ATOM_FRAMES particle-frames, else the fewest outputs apart that do; the first and last
+    frames are written whatever the budget."""
+    from slswf.stability import DUMP_ATOM_FRAMES, dump_frames, outputs_per_dump
 
-    s = _small()
-    assert outputs_per_dump(s, 1e-5, 1000, 10, 1662) == 1  # 101 frames of 1662 particles
-    k = outputs_per_dump(s, 1e-5, 1000, 10, 100_000)  # 101 frames of 1e5 particles: 1e7
-    assert k == 6 and (1000 // (10 * k) + 1) * 100_000 <= DUMP_ATOM_FRAMES * 1.01
+    k = outputs_per_dump(_small(), 1e-5, steps, every, n)
+    outputs = -(-steps // every)
+    assert 1 <= k <= outputs
+    if dump_frames(steps, k * every) * n > DUMP_ATOM_FRAMES:
+        assert k == outputs  # only the first and the last are left
+    elif k > 1:
+        assert dump_frames(steps, (k - 1) * every) * n > DUMP_ATOM_FRAMES  # the fewest apart that fit
+    assert outputs_per_dump(_small(), 1e-5, 1000, 10, 1662) == 1
     assert outputs_per_dump(make_scene(output={"dump_interval": 5e-4}), 1e-5, 1000, 10, 100) == 5
+    # with an "auto" output interval an explicit dump interval is taken to the nearest output
+    assert outputs_per_dump(make_scene(output={"dump_interval": 5.3e-4}), 1e-5, 1000, 10, 100) == 5
 
 
-def test_a_dump_interval_that_is_not_whole_outputs_is_refused(tmp_path):
+def test_a_dump_interval_that_is_not_whole_outputs_is_refused_before_the_bed(tmp_path, monkeypatch):
     from slswf.core.errors import SceneError
 
+    monkeypatch.setenv("SLSWF_CACHE", str(tmp_path / "cache"))  # no bed may be poured for it
     with pytest.raises(SceneError, match=r"output.dump_interval.*whole number of output intervals"):
         case.run(_small(dump_interval=2.5e-4), tmp_path / "c")
-    assert not (tmp_path / "c" / "summary.json").exists()
+    assert not (tmp_path / "c").exists() and not (tmp_path / "cache").exists()
+
+
+def test_melt_record_keeps_a_particle_that_a_full_frame_rounds_up_to_the_threshold(tmp_path):
+    """A full frame writes 10 digits: 456.149999999 K reads back as 456.15, at the threshold. The
+    record is cut 1e-9 below it, so the two sources count the same particles."""
+    from slswf.effects import record_cut, record_threshold
+    from slswf.engines.records import write_dump_frame, write_melt_frame
+
+    s = _small()
+    th = record_threshold(s)
+    temperature = np.array([th - 1e-9, th - 1e-4, th + 1.0, 300.0])
+    ids, xyz, radius = np.arange(1, 5), np.zeros((4, 3)), np.full(4, 5e-5)
+    with open(tmp_path / "melt", "w") as fh:
+        write_melt_frame(fh, 0, ids, xyz, temperature, record_cut(s))
+    with open(tmp_path / "full", "w") as fh:
+        write_dump_frame(fh, 0, ids, radius, xyz, temperature)
+    (rec,) = read_melt_record(tmp_path / "melt", 1e-5, 4)
+    (full,) = read_dump(tmp_path / "full", 1e-5)
+    assert (rec.frame(4).temperature >= th).tolist() == (full.temperature >= th).tolist() == [True, False, True, False]
 
 
 def test_frames_near_reads_only_the_frames_asked_for(finished):

@@ -22,6 +22,7 @@ BAD = [
     (["--set", "sintering.critical_force=-1"], "sintering.critical_force"),
     (["--set", 'name="x; shell rm -rf /"'], "name"),
     (["--set", "material.absorptivity=1.5"], "material.absorptivity"),
+    (["--set", "numerics.frozen_contacts=true"], "numerics.frozen_contacts"),
 ]
 
 
@@ -72,6 +73,17 @@ def test_sweep_bad_grid_value_writes_nothing(tmp_path):
     res = CliRunner().invoke(main, ["sweep", "--power", "2,-4", "--out", str(out), "--quiet"])
     assert res.exit_code == 2 and "laser.power" in res.stderr
     assert not out.exists()
+
+
+@pytest.mark.parametrize("bad,field", [("output.dump_interval=2.5e-4", "output.dump_interval"),
+                                       ("numerics.timestep=1e-3", "numerics.timestep")])
+def test_sweep_refuses_what_the_scene_shows_before_any_bed(tmp_path, monkeypatch, bad, field):
+    monkeypatch.setenv("SLSWF_CACHE", str(tmp_path / "cache"))
+    out = tmp_path / "sw"
+    res = CliRunner().invoke(main, ["sweep", "--power", "2,4", "--set", bad, "--out", str(out), "--quiet"])
+    assert res.exit_code == 2 and res.stderr.startswith(f"Error: {field}:"), res.stderr
+    assert not (tmp_path / "cache").exists()  # no bed poured
+    assert not any(p for p in out.rglob("*") if not p.name.startswith(".slswf"))  # no case folder, no sweep.csv
 
 
 def test_units_at_the_edge():

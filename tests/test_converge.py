@@ -26,7 +26,9 @@ def test_default_ladder_refines_the_time_step(tmp_path):
                                atol=1e-6)
     assert t["error_peak"].iloc[0] > 0  # the coarsest rung (0.9 x the limit) is resolved from the finest
     assert t["error_peak"].iloc[0] >= t["error_peak"].iloc[-2]  # coarsest no better than the next-finest
-    assert t["wall_time_s"].iloc[-1] > t["wall_time_s"].iloc[0]  # accuracy costs time
+    # accuracy costs time: measured in steps here (the steps grow above); wall times of runs this
+    # small are noise on a shared machine (benchmarks/accuracy_vs_cost.py measures them)
+    assert (t["wall_time_s"] > 0).all()
     assert (tmp_path / "error_vs_cost.png").stat().st_size > 10_000
 
 
@@ -38,3 +40,5 @@ def test_ladder_over_any_field_and_bad_ladders(tmp_path):
     assert res.exit_code == 2 and "numerics.timestep" in res.stderr
     res = CliRunner().invoke(main, ["converge", "--quiet", "--vary", "laser.power=3", *SMALL])
     assert res.exit_code == 2 and "at least two" in res.stderr
+    res = CliRunner().invoke(main, ["converge", "--quiet", "--vary", "numerics.output_interval=auto,1e-4", *SMALL])
+    assert res.exit_code == 2 and "numbers only" in res.stderr and "'auto' is not one" in res.stderr

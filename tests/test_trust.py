@@ -163,6 +163,8 @@ def test_an_output_interval_longer_than_the_run_does_not_lengthen_it(tmp_path):
     s = make_scene(**base, numerics={"cooldown": 2e-4, "output_interval": 0.05})
     summary = case.run(s, tmp_path / "c")
     assert summary["status"] == "ok", summary.get("error")
+    huge = make_scene(**base, numerics={"cooldown": 2e-4, "output_interval": 1e10})  # once past LAMMPS' integers
+    assert case.run(huge, tmp_path / "huge")["status"] == "ok"
     assert summary["simulated_time_s"] == pytest.approx(s.total_time, abs=summary["timestep_s"])
     ts = pd.read_csv(tmp_path / "c" / "timeseries.csv")
     assert ts["time_s"].iloc[-1] == pytest.approx(summary["simulated_time_s"]) and ts["melt_particles"].iloc[-1] >= 0
@@ -314,6 +316,12 @@ def test_too_many_steps_names_what_sets_the_step(tmp_path):
                                     "--set", "numerics.max_steps=1000"])
     refused(res, "numerics.max_steps")
     assert "radiation" in res.stderr or "laser" in res.stderr
+    # an explicit output interval below the stable step sets the step; an explicit step is itself
+    for extra, says in ((["--set", "numerics.output_interval=1e-12"], "1000000000 steps of 1e-12 s (the step is numerics.output_interval"),
+                        (["--set", "numerics.timestep=1e-300"], "1e+297 steps of 1e-300 s (the step is numerics.timestep)")):
+        res = CliRunner().invoke(main, ["run", "--quiet", "--out", str(tmp_path / "o"), *SMALL, *extra])
+        refused(res, "numerics.max_steps")
+        assert says in res.stderr, res.stderr
 
 
 # --- the property: random scenes end in exit 0 (ledger closed), 1 (a failed run, said so) or 2 -----

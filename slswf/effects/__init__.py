@@ -57,5 +57,12 @@ def record_threshold(scene: Any) -> float:
     return min(scene.material.sintering_temperature, fusion_temperature(scene))
 
 
+def record_cut(scene: Any) -> float:
+    """Where the melt record is cut: record_threshold less 1e-9 of it, so that a particle a hair
+    below the threshold, which a full frame's 10 digits would round up to it, is recorded too (the
+    columns compare the recorded values with the threshold again)."""
+    return record_threshold(scene) * (1.0 - 1e-9)
+
+
 __all__ = ["REGISTRY", "NAMES", "LEDGER_TERMS", "LOSSES", "SOURCES", "SIDE_TERMS", "LEDGER_COLUMNS", "Effect", "EngineAccess",
-           "Law", "Limit", "LimitContext", "SegmentWork", "StepState", "Storage", "enabled", "fusion_temperature", "record_threshold", "thermal_limit"]
+           "Law", "Limit", "LimitContext", "SegmentWork", "StepState", "Storage", "enabled", "fusion_temperature", "record_cut", "record_threshold", "thermal_limit"]

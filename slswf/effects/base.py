@@ -115,7 +115,8 @@ def thermal_limit(effect: str, capacity: np.ndarray, conductance: np.ndarray, re
     on = conductance > 0
     if not on.any():
         return []
-    return [Limit(effect, float(np.min(capacity[on] / conductance[on])), reason)]
+    with np.errstate(over="ignore"):  # a conductance of 1e-300 W/K limits nothing: inf, not a warning
+        return [Limit(effect, float(np.min(capacity[on] / conductance[on])), reason)]
 
 
 class Storage(Protocol):

@@ -150,7 +150,8 @@ class Melting(Effect):
         return {"melt_fraction": Enthalpy.of(case.scene.material).melt_fraction(frame.temperature)}
 
     def frame_columns(self, case, frame) -> dict[str, float]:
-        """Particles whose melt fraction is at least the fused one now (-1 without a dump)."""
+        """Particles whose melt fraction is at least the fused one now (-1 where the folder holds
+        neither a melt record nor a full frame of that output)."""
         if frame is None:
             return {"molten_particles": -1}
         return {"molten_particles": int((frame.temperature >= self.fusion_temperature(case.scene)).sum())}

@@ -16,7 +16,7 @@ import pandas as pd
 
 from ..core.csvtext import csv_text
 from ..core.errors import RunError
-from ..effects import LEDGER_COLUMNS, LEDGER_TERMS, LOSSES, SIDE_TERMS, fusion_temperature, record_threshold
+from ..effects import LEDGER_COLUMNS, LEDGER_TERMS, LOSSES, SIDE_TERMS, fusion_temperature, record_cut
 from ..model import Model
 from ..stability import Timestep, temperature_bounds
 from .base import Final, Segment
@@ -177,7 +177,7 @@ class DumpFiles:
     the melt record (every output), for engines whose own output is not a LAMMPS dump."""
 
     def __init__(self, folder: Path, model: Model, ts: Timestep):
-        self.ts, self.threshold = ts, record_threshold(model.scene)
+        self.ts, self.threshold = ts, record_cut(model.scene)
         self.melt: IO[str] | None = open(Path(folder) / "melt.lammpstrj", "w")
         self.dump: IO[str] | None = open(Path(folder) / "dump.lammpstrj", "w") if model.scene.output.dumps else None
 
