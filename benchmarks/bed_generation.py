@@ -21,7 +21,7 @@ from slswf.engines.lammps.pour import build
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--scales", default="1,2,4,8", help="length and width factors for the deposited beds")
-    ap.add_argument("--poured-scales", default="1", help="the same for poured beds (slow: 29 s at 1, 89 s at 2)")
+    ap.add_argument("--poured-scales", default="1", help="the same for poured beds (10 s at 1, 52 s at 2, 284 s at 4)")
     ap.add_argument("--set", dest="overrides", action="append", default=[])
     a = ap.parse_args(argv)
     OUT.mkdir(exist_ok=True)
