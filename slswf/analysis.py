@@ -249,14 +249,13 @@ class Case:
         # it lacks from the full frames (a folder without the record)
         records = {r.step: r for r in self.melt_records}
         n = len(self.particles)
-        steps = [round(float(x) / self.dt) for x in self.ledger["time_s"]]
+        steps = [round(float(x) / self.dt) for x in self.ledger["time_s"]]  # the output of each ledger row
         full = {f.step: f for f in self.frames} if any(s not in records for s in steps) else {}
         t_fused = self.particles["time_fused_s"].to_numpy()
         frozen = not any(e.moves_atoms for e in self.effects)  # every frame at the final positions
         rows = []
-        for _, led in self.ledger.iterrows():
+        for step, (_, led) in zip(steps, self.ledger.iterrows()):
             t = float(led["time_s"])
-            step = round(t / self.dt)
             f = records[step].frame(n) if step in records else full.get(step)
             bx, by = path.position(t) if self.scene.effects.laser else (math.nan, math.nan)
             if f is not None:

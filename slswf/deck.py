@@ -50,11 +50,13 @@ def effect_properties(model: Model) -> list[str]:
 
 
 MELT_RECORD = "id x y z c_T[1]"  # melt.lammpstrj's columns (T renamed temperature)
+FULL_DUMP = "id type radius x y z c_T[1]"  # dump.lammpstrj's: what OVITO reads
+FULL_DUMP_MODIFY = "colname c_T[1] temperature sort id format float %.10g"
 
 
 def melt_record_modify(model: Model) -> str:
     """The dump_modify keywords of the melt record: only the particles at or above the threshold."""
-    return f"colname c_T[1] temperature sort id format float %.10g thresh c_T[1] >= {fmt(record_cut(model.scene))}"
+    return f"{FULL_DUMP_MODIFY} thresh c_T[1] >= {fmt(record_cut(model.scene))}"
 
 
 def melt_record(model: Model, ts: Timestep) -> str:
@@ -77,8 +79,8 @@ def run_deck(model: Model, ts: Timestep, version: str = "") -> str:
     dump = melt_record(model, ts)
     if s.output.dumps:
         dump += (
-            f"dump            field all custom {ts.steps_per_dump} dump.lammpstrj id type radius x y z c_T[1]\n"
-            "dump_modify     field colname c_T[1] temperature sort id format float %.10g\n"
+            f"dump            field all custom {ts.steps_per_dump} dump.lammpstrj {FULL_DUMP}\n"
+            f"dump_modify     field {FULL_DUMP_MODIFY}\n"
         )
     atom_style, read_data = ATOM_STYLES[model.atom_style]
     return template("run.lmp").format(

@@ -178,8 +178,7 @@ def choose(model: Model) -> Timestep:
     s = model.scene
     lims = limits(model)
     binding = min(lims, key=lambda l: l.dt_max) if lims else None
-    interval = s.numerics.output_interval
-    check_scene(s)
+    interval = s.numerics.output_interval  # case.prepare ran check_scene (a dump_interval of whole outputs)
     dt0 = math.nan
     if s.numerics.timestep == "auto":
         # the step when no effect limits it (a run of no length still takes one step)

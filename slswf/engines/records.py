@@ -147,14 +147,18 @@ def fused_times(t_fused: np.ndarray) -> np.ndarray:
     return np.where(t_fused < 0, np.nan, t_fused)
 
 
+def _frame_header(fh: IO[str], step: int, n: int, lo: np.ndarray, hi: np.ndarray, columns: str) -> None:
+    """A LAMMPS text dump frame's header: its step, atom count, box and columns."""
+    fh.write(f"ITEM: TIMESTEP\n{step}\nITEM: NUMBER OF ATOMS\n{n}\nITEM: BOX BOUNDS ff ff ff\n")
+    fh.write("".join(f"{lo[a]:.16e} {hi[a]:.16e}\n" for a in range(3)))
+    fh.write(f"ITEM: ATOMS {columns}\n")
+
+
 def write_dump_frame(fh: IO[str], step: int, ids: np.ndarray, radius: np.ndarray, xyz: np.ndarray, temperature: np.ndarray) -> None:
     """One frame of the contract's dump (LAMMPS text dump: id type radius x y z temperature), as
     written by engines whose own output is not a LAMMPS dump."""
-    fh.write(f"ITEM: TIMESTEP\n{step}\nITEM: NUMBER OF ATOMS\n{len(ids)}\nITEM: BOX BOUNDS ff ff ff\n")
     lo, hi = xyz.min(axis=0), xyz.max(axis=0)
-    for a in range(3):
-        fh.write(f"{lo[a]:.16e} {hi[a]:.16e}\n")
-    fh.write("ITEM: ATOMS id type radius x y z temperature\n")
+    _frame_header(fh, step, len(ids), lo, hi, "id type radius x y z temperature")
     fh.write("".join(f"{int(k)} 1 {rk:.10g} {x:.10g} {y:.10g} {z:.10g} {t:.10g}\n"
                      for k, (x, y, z), t, rk in zip(ids, xyz, temperature, radius)))
 
@@ -165,10 +169,7 @@ def write_melt_frame(fh: IO[str], step: int, ids: np.ndarray, xyz: np.ndarray, t
     on = temperature >= threshold
     ids, xyz, temperature = ids[on], xyz[on], temperature[on]
     order = np.argsort(ids, kind="stable")
-    fh.write(f"ITEM: TIMESTEP\n{step}\nITEM: NUMBER OF ATOMS\n{len(ids)}\nITEM: BOX BOUNDS ff ff ff\n")
-    for _ in range(3):
-        fh.write("0 0\n")
-    fh.write("ITEM: ATOMS id x y z temperature\n")
+    _frame_header(fh, step, len(ids), np.zeros(3), np.zeros(3), "id x y z temperature")
     fh.write("".join(f"{int(k)} {x:.10g} {y:.10g} {z:.10g} {t:.10g}\n" for k, (x, y, z), t in zip(ids[order], xyz[order], temperature[order])))
 
 

@@ -23,7 +23,7 @@ from ... import __version__
 from ...bed import data_box, write_data
 from ...casefolder import atomic_write
 from ...core.errors import RunError
-from ...deck import DATA_FILES, MELT_RECORD, effect_properties, ledger_terms, melt_record_modify, resume_deck, run_deck
+from ...deck import DATA_FILES, FULL_DUMP, FULL_DUMP_MODIFY, MELT_RECORD, effect_properties, ledger_terms, melt_record_modify, resume_deck, run_deck
 from ...effects import REGISTRY, StepState
 from ...model import Model
 from ...stability import Timestep
@@ -264,8 +264,7 @@ class LammpsEngine:
         if self.step % self.ts.steps_per_output:  # the shorter last segment's output
             lmp.command(f"write_dump all custom melt.lammpstrj {MELT_RECORD} modify {melt_record_modify(self.model)} append yes")
         if self.model.scene.output.dumps and self.step % self.ts.steps_per_dump:  # the last state, between full frames
-            lmp.command("write_dump all custom dump.lammpstrj id type radius x y z c_T[1] modify sort id format float %.10g "
-                        "colname c_T[1] temperature append yes")
+            lmp.command(f"write_dump all custom dump.lammpstrj {FULL_DUMP} modify {FULL_DUMP_MODIFY} append yes")
         # the last temperatures are seen by no further callback
         nlocal = lmp.extract_setting("nlocal")
         self._views = None
