@@ -183,6 +183,15 @@ def test_auto_dump_interval_bounds_the_dump_size(steps, every, n):
     assert outputs_per_dump(make_scene(output={"dump_interval": 5.3e-4}), 1e-5, 1000, 10, 100) == 5
 
 
+def test_check_table_names_the_dump_cadence_only_where_full_frames_are_spaced_out():
+    from slswf.stability import Timestep, table
+
+    base = dict(dt=1e-5, steps_per_output=10, steps=1000, limits=(), binding=None)
+    assert table(Timestep(**base, outputs_per_dump=3)).endswith("1000 steps, output every 10, dump every 30")
+    assert table(Timestep(**base, outputs_per_dump=1)).endswith("1000 steps, output every 10")
+    assert table(Timestep(**base, outputs_per_dump=3, dumps=False)).endswith("1000 steps, output every 10")  # no full frames
+
+
 def test_a_dump_interval_that_is_not_whole_outputs_is_refused_before_the_bed(tmp_path, monkeypatch):
     from slswf.core.errors import SceneError
 
