@@ -195,6 +195,10 @@ def merge(out: Path, scene: Scene, stages: list[dict], engine: str, wall: float,
             warnings.append(f"layer {st['layer']}: the blade left a layer {sp.get('layer_thickness_m', 0.0) * 1e6:.0f} um thick "
                             f"({sp.get('new_particles', 0)} particles) for layers.thickness {scene.layers.thickness * 1e6:.0f} um: "
                             "a gap of a few particle diameters holds few of them; raise layers.thickness")
+        if sp.get("settled") is False:
+            warnings.append(f"layer {st['layer']}: the spread layer was still moving when its settle stopped "
+                            f"({sp.get('settle_time_s', 0.0) * 1e3:.0f} ms after the blade; fastest particle "
+                            f"{sp.get('settle_v_max_m_s', float('nan')):.2g} m/s): it is heated as it was then")
     summary = {
         "status": "ok", "error": None, "engine": engine, "engine_version": summaries[-1].get("engine_version"), "slswf_version": __version__,
         "particles": n_final, "timestep_s": min(st["timestep_s"] for st in stages), "steps": sum(s["steps"] for s in summaries),

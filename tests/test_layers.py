@@ -44,14 +44,53 @@ def test_a_blade_over_a_flat_bed_leaves_a_layer_of_the_requested_thickness(tmp_p
     assert rise == pytest.approx(thickness, abs=R)
     assert sp["layer_thickness_m"] == pytest.approx(rise, rel=1e-9)
     # nothing is left above the blade's edge (but for a particle pressed into the passing blade's lower face
-    # by the heap, by its contact overlap), nothing off the bed
-    assert (new_xyz[:, 2] + new_r).max() <= sp["blade_edge_m"] + 0.2 * R
+    # by the heap, by its contact overlap: at most 0.2 r on impact, and up to about 0.3 r near the chamber's
+    # wall at the end, where the heap jams the powder between itself and the wall), nothing off the bed
+    top_new, near_end = new_xyz[:, 2] + new_r, new_xyz[:, 0] > 0.8e-3 - 6 * R
+    assert top_new[~near_end].max() <= sp["blade_edge_m"] + 0.2 * R
+    assert top_new.max() <= sp["blade_edge_m"] + 0.35 * R
     assert (new_xyz[:, 0] >= new_r).all() and (new_xyz[:, 0] <= 0.8e-3 - new_r).all()
     # the layer below stays where it was, to the bit
     np.testing.assert_array_equal(bed.xyz[: len(r)], xyz)
     # spread once: the same call again reads the cache
     again = spread_layer(s, below, xyz, 2, cache=tmp_path / "cache")
     np.testing.assert_array_equal(again.xyz, bed.xyz)
+    # the layer is at rest, by the pour's criterion, before it is heated
+    assert sp["settled"] and sp["settle_v_max_m_s"] < sp["settle_v_rest_m_s"]
+    # it ends against the build chamber's wall at x = L: the last two diameters hold about as much new
+    # powder per length as the rest, their surface within a radius or so of the rest's (the pixels next to
+    # a wall see deeper). Over an open end the heap spilled: 0.43 as much powder, a surface 2.9 r lower.
+    grid = Grid.for_bed(0.8e-3, 0.8e-3, R)
+    surface = surface_height(grid, bed.xyz, bed.radius)
+    end, middle = grid.xc >= 0.8e-3 - 4 * R, (grid.xc >= 0.2e-3) & (grid.xc < 0.8e-3 - 4 * R)
+    assert np.nanmean(surface[end]) > np.nanmean(surface[middle]) - 1.5 * R
+    per_length_end = (new_xyz[:, 0] >= 0.8e-3 - 4 * R).sum() / (4 * R)
+    per_length_middle = ((new_xyz[:, 0] >= 0.2e-3) & (new_xyz[:, 0] < 0.8e-3 - 4 * R)).sum() / (0.6e-3 - 4 * R)
+    assert per_length_end > 0.8 * per_length_middle
+
+
+def test_the_recoat_leaves_out_only_held_spheres_the_new_powder_cannot_touch(tmp_path, monkeypatch):
+    """The recoat simulates the new powder with the held spheres it can reach; with every held
+    sphere in the simulation the spread comes out the same to the bit (the ones left out exert no
+    force), and the guard refuses a result where new powder touches one left out."""
+    from slswf.engines.lammps import recoat
+
+    s = make_scene(bed={"length": 0.6e-3, "width": 0.6e-3, "thickness": 0.4e-3, "particle_radius": R, "packing": "deposited"},
+                   laser={"path": [[0.2e-3, 0.3e-3], [0.4e-3, 0.3e-3]]},
+                   layers={"count": 2, "thickness": 120e-6, "recoater_speed": 0.1}, effects=effects("laser"))
+    below = build(s, cache=tmp_path / "beds")
+    part = spread_layer(s, below, below.xyz, 2, cache=tmp_path / "a")
+    sp = part.info["spread"]
+    assert 0 < sp["simulated_held_particles"] < 0.7 * below.n  # the deep half of the bed takes no part
+    monkeypatch.setattr(recoat, "in_reach", lambda scene, xyz, r, r_new: np.ones(len(r) + len(r_new), dtype=bool))
+    whole = spread_layer(s, below, below.xyz, 2, cache=tmp_path / "b")
+    assert whole.info["spread"]["simulated_held_particles"] == below.n
+    np.testing.assert_array_equal(part.xyz, whole.xyz)
+    np.testing.assert_array_equal(part.radius, whole.radius)
+    # the guard: a new sphere overlapping a held one left out is found, one just clear of it is not
+    held, r = np.array([[0.0, 0.0, 0.0], [1e-3, 0.0, 0.0]]), np.array([R, R])
+    assert not recoat.untouched(held, r, np.array([[0.0, 0.0, 1.99 * R]]), np.array([R]))
+    assert recoat.untouched(held, r, np.array([[0.0, 0.0, 2.01 * R]]), np.array([R]))
 
 
 BUILD = dict(bed={"length": 1.0e-3, "width": 0.8e-3, "thickness": 0.25e-3, "particle_radius": R, "packing": "deposited"},

@@ -6,8 +6,12 @@ level the previous layer was struck to (the previous blade's edge; over the firs
 struck, the 95th percentile of its surface's height). The new powder (what fills the previous
 layer's mean surface up to the blade's edge at a solid fraction of 0.58) is first dropped and rolled onto the previous layer (slswf/core/deposition.py: a heap at
 rest, as the pour's deposition); LAMMPS then moves the blade over it from x = 0 to past the bed's
-end at `layers.recoater_speed`, striking off the powder above its edge, then removes the blade
-and lets what is left settle. The previous layers are held where they are: their fused particles are one body, and
+end at `layers.recoater_speed`, striking off the powder above its edge and pushing it over the
+build chamber's wall at the bed's end (x = length, up to the blade's edge: the layer ends against
+it), then removes the blade and lets what is left settle to the pour's rest criterion (the layer
+the blade leaves creeps on for a few tens of ms). Only the held spheres the new powder can reach
+take part (`in_reach`): the rest are fixed and out of reach, and leaving them out changes no
+force. The previous layers are held where they are: their fused particles are one body, and
 the powder around them, at the preheat a few kelvin below melting, is caked in a real machine;
 with this model's cohesionless powder, free previous-layer particles were swept along by the heap
 ahead of the blade (5.6 % of a 2216-particle bed's particles moved more than 0.2 radii, the most
@@ -24,6 +28,8 @@ import time
 from pathlib import Path
 
 import numpy as np
+from scipy.ndimage import minimum_filter
+from scipy.spatial import cKDTree
 
 from ... import bed as bed_mod
 from ...core.constants import GRAVITY
@@ -35,8 +41,9 @@ from .mpi import new_lammps, working_directory
 from .pour import pour_parameters
 
 SPREAD_EXCESS = 1.0  # powder brought in, over what fills the previous surface up to the blade's edge at 0.58 solid fraction
-SPREAD_ALGORITHM = 3  # bump when the recipe changes: invalidates cached spreads
-MAX_SETTLE = 5e-3  # s of settling after the blade has passed, at most (its last largest speed is recorded)
+SPREAD_ALGORITHM = 4  # bump when the recipe changes: invalidates cached spreads
+MAX_SETTLE = 5e-2  # s of settling after the blade has passed, at most (its last largest speed is recorded): the layer the
+# blade leaves creeps on for 20-30 ms (the 2 mm example's came to rest 32 ms after the blade)
 
 
 def mean_surface(scene: Scene, xyz: np.ndarray, r: np.ndarray) -> float:
@@ -64,6 +71,34 @@ def previous_top(scene: Scene, previous: bed_mod.BedData, xyz: np.ndarray) -> fl
         return float(edge)
     grid = Grid.for_bed(scene.bed.length, scene.bed.width, float(previous.radius.min()), max_pixels=400_000)
     return float(np.nanpercentile(surface_height(grid, xyz, previous.radius), 95))
+
+
+def in_reach(scene: Scene, xyz: np.ndarray, r: np.ndarray, r_new: np.ndarray) -> np.ndarray:
+    """Which spheres the recoat simulates: the new powder, and the held spheres it can touch. A new
+    sphere of radius p cannot have its centre below the height where one dropped straight down
+    first meets the bed (the spheres' heights with their radii grown by p; the plate where it meets
+    none), so it touches no held sphere whose top lies more than p below the lowest such height
+    within 2 of the largest radii around it; 1 largest radius more is kept as a margin. The held
+    spheres below are fixed and out of its reach: they would only cost neighbour lists, and from the
+    third layer on they are most of the bed. The recoat checks afterwards that no new sphere
+    touches one (a sphere can pass between held spheres only through a gap wider than itself)."""
+    if not len(r_new):
+        return np.ones(len(r), dtype=bool)
+    p, r_max = float(r_new.min()), float(max(r.max(), r_new.max()))
+    grid = Grid.for_bed(scene.bed.length, scene.bed.width, float(r.min()), max_pixels=400_000)
+    centre = np.nan_to_num(surface_height(grid, xyz, r + p), nan=p)
+    lowest = minimum_filter(centre, size=2 * int(math.ceil(2 * r_max / grid.h)) + 1, mode="nearest")
+    ix = np.clip((xyz[:, 0] / grid.h).astype(int), 0, grid.nx - 1)
+    iy = np.clip((xyz[:, 1] / grid.h).astype(int), 0, grid.ny - 1)
+    return np.r_[xyz[:, 2] + r >= lowest[ix, iy] - p - r_max, np.ones(len(r_new), dtype=bool)]
+
+
+def untouched(xyz: np.ndarray, r: np.ndarray, new: np.ndarray, r_new: np.ndarray) -> bool:
+    """No sphere at `new` overlaps one at `xyz` (the held spheres left out of the recoat)."""
+    if not len(r) or not len(r_new):
+        return True
+    near = cKDTree(xyz).query_ball_point(new, float(r_new.max() + r.max()))
+    return all(not js or np.all(np.linalg.norm(xyz[js] - p, axis=1) >= r[js] + ri) for p, ri, js in zip(new, r_new, near))
 
 
 def spread_key(scene: Scene, xyz: np.ndarray, r: np.ndarray, held: np.ndarray, layer: int) -> str:
@@ -125,8 +160,9 @@ def _spread(scene: Scene, previous: bed_mod.BedData, xyz: np.ndarray, held: np.n
     z_lid = float((allxyz[:, 2] + radii).max() + 40 * r_max)  # the blade reaches the lid: nothing passes over it
     z_top = z_lid + 2 * r_max
     x_range = (-blade - 2 * r_max, b.length + 20 * r_max)  # room past the end for what the blade pushes off
-    bed_mod.write_data(work / "recoat.data", allxyz, radii, scene.material.density, (b.length, b.width, z_top), types=kinds,
-                       x_range=x_range)
+    sim = in_reach(scene, xyz, r_old, r_new)
+    bed_mod.write_data(work / "recoat.data", allxyz[sim], radii[sim], scene.material.density, (b.length, b.width, z_top),
+                       types=kinds[sim], x_range=x_range)
     params = previous.info.get("pour") or pour_parameters(scene, radii)
     dt = params["timestep"]
     deck = template("recoat.lmp").format(
@@ -134,7 +170,7 @@ def _spread(scene: Scene, previous: bed_mod.BedData, xyz: np.ndarray, held: np.n
         friction=fmt(params["friction"]), kr=fmt(params["kr"]), rolling_friction=fmt(params["rolling_friction"]),
         width=fmt(b.width), speed=fmt(lay.recoater_speed), gap=fmt(lay.thickness), blade_back=fmt(-blade),
         y_lo=fmt(-r_max), y_hi=fmt(b.width + r_max), z_blade=fmt(z_blade), z_top=fmt(z_top + r_max), z_lid=fmt(z_lid),
-        x_end=fmt(x_range[1] - r_max), timestep=fmt(dt),
+        x_end=fmt(x_range[1] - r_max), timestep=fmt(dt), length=fmt(b.length), chamber_back=fmt(b.length + blade),
     )
     (work / "in.recoat.lammps").write_text(deck)
     v_rest = 1e-3 * math.sqrt(GRAVITY * float(radii.min()))
@@ -161,11 +197,14 @@ def _spread(scene: Scene, previous: bed_mod.BedData, xyz: np.ndarray, held: np.n
             n = lmp.extract_setting("nlocal")
             tag = lmp.numpy.extract_atom("id")[:n].copy()
             x = lmp.numpy.extract_atom("x")[:n].copy()
-            if lmp.get_natoms() != len(radii):
-                raise RuntimeError(f"the recoat lost atoms: {len(radii) - lmp.get_natoms()}")
+            if lmp.get_natoms() != sim.sum():
+                raise RuntimeError(f"the recoat lost atoms: {int(sim.sum()) - lmp.get_natoms()}")
         finally:
             lmp.close()
-    x = x[np.argsort(tag)]
+    x_sim, x = x[np.argsort(tag)], allxyz.copy()
+    x[sim] = x_sim
+    if not untouched(xyz[~sim[: len(r_old)]], r_old[~sim[: len(r_old)]], x[len(r_old):], r_new):
+        raise RuntimeError("the recoat's new powder reached the held spheres it left out (slswf.engines.lammps.recoat.in_reach)")
     n_old = len(r_old)
     old_now, new_now = x[:n_old], x[n_old:]
     keep = (new_now[:, 0] <= b.length - r_new) & (new_now[:, 0] >= r_new)  # on the bed, not overhanging its end
@@ -182,6 +221,7 @@ def _spread(scene: Scene, previous: bed_mod.BedData, xyz: np.ndarray, held: np.n
                        "layer_thickness_m": top_after - surface_before,
                        "blade_edge_m": z_blade, "new_particles": int(keep.sum()), "brought_particles": len(r_new),
                        "pushed_off_particles": int((~keep).sum()), "held_particles": int(held.sum()),
+                       "simulated_held_particles": int(sim[: len(r_old)].sum()),
                        "max_displacement_below_m": float(moved.max()) if len(moved) else 0.0,
                        "blade_time_s": blade_steps * dt, "settle_time_s": settle_steps * dt, "settled": settled,
                        "settle_v_max_m_s": v_max, "settle_v_rest_m_s": v_rest},
