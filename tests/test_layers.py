@@ -190,6 +190,18 @@ def test_a_blade_too_fast_for_the_contacts_is_refused_before_anything_is_written
     assert not (tmp_path / "build").exists()
 
 
+def test_a_spread_still_moving_when_its_settle_stops_is_a_build_warning(tmp_path, monkeypatch):
+    from slswf.engines.lammps import recoat
+
+    monkeypatch.setenv("SLSWF_CACHE", str(tmp_path / "cache"))  # spread here, not read from the session's cache
+    monkeypatch.setattr(recoat, "MAX_SETTLE", 1e-9)  # one settle chunk: the layer the blade left is still moving
+    summary = case.run(make_scene(**{**BUILD, "layers": {**BUILD["layers"], "count": 2}}), tmp_path / "build")
+    assert summary["status"] == "ok", summary.get("error")
+    sp = summary["layers"][1]["spread"]
+    assert sp["settled"] is False and sp["settle_v_max_m_s"] > sp["settle_v_rest_m_s"]
+    assert any(w.startswith("layer 2: the spread layer was still moving when its settle stopped") for w in summary["warnings"])
+
+
 def test_a_spread_that_fails_leaves_a_failed_build_summary(tmp_path, monkeypatch):
     from slswf import layered
 
