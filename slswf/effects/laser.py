@@ -74,15 +74,21 @@ class SurfaceExposure:
         owner along a row takes gx[row] x (the sum of gy over the run), from a running sum of gy.
         With `rows` (a rank's particles) only their runs are summed and the absorbed power comes
         by position in `rows`; transmitted and reflected are the whole window's either way."""
-        cum = np.r_[0.0, np.cumsum(gy)]
+        # the running sum of gy over every column of the bed: 0 before the window, constant after
+        # it, so that a run's sum is two lookups, its part outside the window adding nothing
+        ny = self.owner.shape[1]
+        cum = np.empty(ny + 1)
+        cum[: j0 + 1] = 0.0
+        np.cumsum(gy, out=cum[j0 + 1: j1 + 1])
+        cum[j1 + 1:] = cum[j1]
         if rows is None:
-            run_rows, run_ix, run_j0, run_j1, who, n = self.row_runs, self.run_ix, self.run_j0, self.run_j1, self.run_owner, self.n
+            run_rows, run_j0, run_j1, who, n = self.row_runs, self.run_j0, self.run_j1, self.run_owner, self.n
         else:
-            run_rows, run_ix, run_j0, run_j1, who = self._runs_of(rows)
+            run_rows, _, run_j0, run_j1, who = self._runs_of(rows)
             n = len(rows)
         absorbed = self.a * np.bincount(who[run_rows[i0]:run_rows[i1]], minlength=n,
-                                        weights=_run_sums(run_rows, run_ix, run_j0, run_j1, i0, i1, j0, j1, gx, cum))
-        gap = float(_run_sums(self.gap_rows, self.gap_ix, self.gap_j0, self.gap_j1, i0, i1, j0, j1, gx, cum).sum())
+                                        weights=_run_sums(run_rows, run_j0, run_j1, i0, i1, gx, cum))
+        gap = float(_run_sums(self.gap_rows, self.gap_j0, self.gap_j1, i0, i1, gx, cum).sum())
         total = float(gx.sum()) * float(cum[-1])
         lit = total - gap
         if lit <= 1e-12 * total:  # only gaps under the beam: 0, not the rounding of two sums (+-1e-15)
@@ -102,13 +108,12 @@ class SurfaceExposure:
         return self._rank[1:]
 
 
-def _run_sums(row_runs, run_ix, run_j0, run_j1, i0, i1, j0, j1, gx, cum) -> np.ndarray:
+def _run_sums(row_runs, run_j0, run_j1, i0, i1, gx, cum) -> np.ndarray:
     """For the runs in the window's rows [i0, i1): gx[row] x the sum of gy over the run's part in
-    [j0, j1) (cum: the running sum of gy over the window's columns, from 0)."""
-    k = slice(row_runs[i0], row_runs[i1])
-    lo = np.clip(run_j0[k], j0, j1) - j0
-    hi = np.clip(run_j1[k], j0, j1) - j0
-    return gx[run_ix[k] - i0] * (cum[hi] - cum[lo])
+    the window (cum: the running sum of gy over the bed's columns, see split_separable). The runs
+    are ordered by row, so each row's gx repeats over its runs."""
+    a, b = row_runs[i0], row_runs[i1]
+    return np.repeat(gx, np.diff(row_runs[i0: i1 + 1])) * (cum[run_j1[a:b]] - cum[run_j0[a:b]])
 
 
 class VolumetricExposure:
