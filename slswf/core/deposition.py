@@ -17,6 +17,61 @@ from scipy.spatial import cKDTree
 
 EPS = 1e-12  # of the angle along a path: an event must lie beyond the start
 MAX_MOVES = 200  # falls and rolls of one sphere before it is left where it is (never reached in the tests)
+TOL = 1e-9  # of a component of a direction or of a contact force: how far below zero still counts as zero
+
+# The moves work on 3-vectors as tuples of floats: numpy's per-call overhead on arrays of three was
+# most of the time. The arithmetic is numpy's, operation for operation (numpy neither fuses nor
+# reorders elementwise operations), so the packings are bit-identical to those of whole-array code,
+# but for dot products, which numpy hands to BLAS (it may fuse multiplies and adds): those whose
+# values make the positions still go through numpy (_dot), those with an axis vector are exact
+# either way (_axis_dot), and sign tests take the plain sum, or for np.linalg.lstsq a closed form,
+# unless they fall too near their threshold to be sure (_dot_at_least, _pushes).
+Vec = tuple[float, float, float]
+DOWN: Vec = (0.0, 0.0, -1.0)  # gravity's direction
+UP: Vec = (0.0, 0.0, 1.0)  # the plate's inward normal
+
+
+def _dot(u: Vec, v: Vec) -> float:
+    """u . v as numpy computes it (a BLAS dot, which may fuse multiplies and adds: the plain sum can
+    differ in the last bit), for the dots whose values the positions are made of."""
+    return float(np.array(u).dot(v))
+
+
+def _axis_dot(m: Vec, v: Vec) -> float:
+    """m . v for m with components 0 and +-1 (the walls, the plate, gravity), bit-identical to numpy's:
+    every product is exact, so fusing changes nothing; the leading 0.0 is the BLAS accumulator's start
+    (it decides the sign of a zero)."""
+    return 0.0 + m[0] * v[0] + m[1] * v[1] + m[2] * v[2]
+
+
+def _dot_at_least(u: Vec, v: Vec, bound: float) -> bool:
+    """u . v >= bound for unit vectors u, v, decided as with numpy's dot: the plain sum and numpy's differ
+    by a few 1e-16 at most, so only a sum within 1e-13 of the bound is recomputed."""
+    s = u[0] * v[0] + u[1] * v[1] + u[2] * v[2]
+    if abs(s - bound) > 1e-13:
+        return s >= bound
+    return _dot(u, v) >= bound
+
+
+def _pushes(ni: Vec, nj: Vec, across: Vec) -> bool:
+    """Whether both contact forces of the least-squares solution lam of [ni nj] lam = -across are at
+    least -TOL, decided as np.linalg.lstsq would. lam comes from the 2 x 2 normal equations here; it
+    and lstsq's are both within a few 1e-16 x condition number^2 (<= 4 / det, det = 1 - (ni . nj)^2)
+    of the exact solution, so a component farther than 1e-12 / det from -TOL has the same sign in
+    both; lstsq decides the others, and near-parallel normals (det < 1e-4)."""
+    gii = ni[0] * ni[0] + ni[1] * ni[1] + ni[2] * ni[2]
+    gjj = nj[0] * nj[0] + nj[1] * nj[1] + nj[2] * nj[2]
+    gij = ni[0] * nj[0] + ni[1] * nj[1] + ni[2] * nj[2]
+    ri = -(ni[0] * across[0] + ni[1] * across[1] + ni[2] * across[2])
+    rj = -(nj[0] * across[0] + nj[1] * across[1] + nj[2] * across[2])
+    det = gii * gjj - gij * gij
+    if det > 1e-4:
+        li, lj = (gjj * ri - gij * rj) / det, (gii * rj - gij * ri) / det
+        margin = 1e-12 / det
+        if abs(li + TOL) > margin and abs(lj + TOL) > margin:
+            return li >= -TOL and lj >= -TOL
+    lam, *_ = np.linalg.lstsq(np.column_stack([ni, nj]), -np.array(across), rcond=None)
+    return bool(np.all(lam >= -TOL))
 
 
 class _Columns:
@@ -26,53 +81,96 @@ class _Columns:
         self.cell = cell
         self.nx, self.ny = max(1, int(length // cell)), max(1, int(width // cell))
         self.members: list[list[int]] = [[] for _ in range(self.nx * self.ny)]
-        self.xyz = np.zeros((n, 3))
+        self.around: dict[tuple[int, int, int], list[list[int]]] = {}  # near's columns, by (cx, cy, reach)
+        self.xyz = np.zeros((n, 3))  # for the moves' array work over neighbours
         self.r = np.zeros(n)
+        self.pts: list[Vec] = [(0.0, 0.0, 0.0)] * n  # the same as floats, for the work on one sphere
+        self.rad: list[float] = [0.0] * n
 
     def _cell(self, x: float, y: float) -> tuple[int, int]:
         return min(self.nx - 1, max(0, int(x / self.cell))), min(self.ny - 1, max(0, int(y / self.cell)))
 
-    def add(self, i: int, p: np.ndarray, r: float) -> None:
-        self.xyz[i], self.r[i] = p, r
+    def add(self, i: int, p: Vec | np.ndarray, r: float) -> None:
+        self.set_centre(i, p, r)
         cx, cy = self._cell(p[0], p[1])
         self.members[cx * self.ny + cy].append(i)
+
+    def set_centre(self, i: int, p: Vec | np.ndarray, r: float) -> None:
+        """The centre and radius of sphere i (its column is where add put it)."""
+        self.xyz[i], self.r[i] = p, r
+        self.pts[i], self.rad[i] = (float(p[0]), float(p[1]), float(p[2])), float(r)
 
     def remove(self, i: int) -> None:
         cx, cy = self._cell(self.xyz[i, 0], self.xyz[i, 1])
         self.members[cx * self.ny + cy].remove(i)
 
-    def near(self, x: float, y: float, reach: int = 1) -> np.ndarray:
+    def near(self, x: float, y: float, reach: int = 1) -> list[int]:
         """Spheres in the columns within `reach` cells of (x, y)'s: 1 for a point (anything it can
         touch is within a diameter), 2 for a path around a support (a diameter from it, plus one)."""
         cx, cy = self._cell(x, y)
+        columns = self.around.get((cx, cy, reach))
+        if columns is None:
+            columns = self.around[cx, cy, reach] = [
+                self.members[ix * self.ny + iy] for ix in range(max(0, cx - reach), min(self.nx, cx + reach + 1))
+                for iy in range(max(0, cy - reach), min(self.ny, cy + reach + 1))]
         out: list[int] = []
-        for ix in range(max(0, cx - reach), min(self.nx, cx + reach + 1)):
-            for iy in range(max(0, cy - reach), min(self.ny, cy + reach + 1)):
-                out.extend(self.members[ix * self.ny + iy])
-        return np.asarray(out, dtype=np.int64)
+        for members in columns:
+            out.extend(members)
+        return out
 
 
 def _first_root(a: np.ndarray, b: np.ndarray, c: np.ndarray, phi0: float, phi1: float) -> tuple[float, int]:
     """First phi after phi0 towards phi1 with a cos(phi) + b sin(phi) = c, over the rows; (phi, row)
     or (phi1, -1) when no row has one in between."""
     rho = np.hypot(a, b)
-    ok = (rho > 0) & (np.abs(c) <= rho)
-    best, which = phi1, -1
-    if not ok.any():
-        return best, which
-    base = np.arctan2(b[ok], a[ok])
-    half = np.arccos(np.clip(c[ok] / rho[ok], -1.0, 1.0))
-    rows = np.flatnonzero(ok)
+    rows = np.flatnonzero((rho > 0) & (np.abs(c) <= rho))
+    if not len(rows):
+        return phi1, -1
+    base = np.arctan2(b[rows], a[rows])
+    half = np.arccos(c[rows] / rho[rows])  # |c| <= rho: c / rho is within [-1, 1] (division rounds monotonically)
+    k, phi = _nearest(base.tolist(), half.tolist(), phi0, phi1)
+    return (phi, int(rows[k])) if k >= 0 else (phi1, -1)
+
+
+def _nearest(base: list[float], half: list[float], phi0: float, phi1: float) -> tuple[int, float]:
+    """The roots base +- half: the row and angle of the first one after phi0 towards phi1, or (-1, phi1)."""
     sign = 1.0 if phi1 >= phi0 else -1.0
     span = abs(phi1 - phi0)
-    for root in (base + half, base - half):
-        d = np.mod(sign * (root - phi0), 2 * math.pi)  # travel from phi0 to the root along the path
-        hit = (d > EPS) & (d <= span)
-        if hit.any():
-            k = int(np.argmin(np.where(hit, d, np.inf)))
-            phi = phi0 + sign * d[k]
+    best, which = phi1, -1
+    for roots in ([x + y for x, y in zip(base, half)], [x - y for x, y in zip(base, half)]):
+        dk, k = math.inf, -1  # the nearest of these roots ahead (the first row of a tie)
+        for m, root in enumerate(roots):
+            d = (sign * (root - phi0)) % (2 * math.pi)  # travel from phi0 to the root along the path
+            if EPS < d <= span and d < dk:
+                dk, k = d, m
+        if k >= 0:
+            phi = phi0 + sign * dk
             if sign * (phi - best) < 0:
-                best, which = phi, int(rows[k])
+                best, which = phi, k
+    return which, best
+
+
+def _first_plane_root(a: list[float], b: list[float], c: list[float], phi0: float, phi1: float,
+                      reach: float) -> tuple[float, int]:
+    """_first_root called on each row in turn, its phi1 the phi found so far (the planes met along a
+    path, one after the other). `reach` bounds hypot(a, b) of every row: a row with |c| beyond it has
+    no root and is passed over; numpy's hypot, arctan2 and arccos (which differ from math's in the
+    last bit) do the others at once (elementwise: the same numbers as row by row)."""
+    rows = [k for k in range(len(a)) if abs(c[k]) <= reach]
+    best, which = phi1, -1
+    if not rows:
+        return best, which
+    rho = np.hypot([a[k] for k in rows], [b[k] for k in rows]).tolist()
+    ok = [(k, h) for k, h in zip(rows, rho) if h > 0 and abs(c[k]) <= h]
+    if not ok:
+        return best, which
+    rows = [k for k, _ in ok]
+    base = np.arctan2([b[k] for k in rows], [a[k] for k in rows]).tolist()
+    half = np.arccos([c[k] / h for k, h in ok]).tolist()  # within [-1, 1], as in _first_root
+    for k, bk, hk in zip(rows, base, half):
+        m, phi = _nearest([bk], [hk], phi0, best)
+        if m >= 0:
+            best, which = phi, k
     return best, which
 
 
@@ -82,15 +180,18 @@ class _Deposit:
         self.cols = _Columns(length, width, 2.0 * float(radii.max()) * 1.0001, len(radii))
         self.placed = 0
         self.top = 0.0
+        self.walls: list[tuple[str, Vec, float]] = []  # _walls(r) of the sphere being dropped
 
     # constraints: ("s", j) a sphere already placed, ("x0"/"x1"/"y0"/"y1") a side wall
-    def _walls(self, r: float) -> list[tuple[str, np.ndarray, float]]:
+    def _walls(self, r: float) -> list[tuple[str, Vec, float]]:
         """(name, inward normal m, offset q): the centre must keep m . p >= q."""
-        ex, ey = np.array([1.0, 0, 0]), np.array([0, 1.0, 0])
-        return [("x0", ex, r), ("x1", -ex, r - self.L), ("y0", ey, r), ("y1", -ey, r - self.W)]
+        ex, ey = (1.0, 0.0, 0.0), (0.0, 1.0, 0.0)
+        mx, my = (-1.0, -0.0, -0.0), (-0.0, -1.0, -0.0)  # -ex, -ey (numpy's signs of zero)
+        return [("x0", ex, r), ("x1", mx, r - self.L), ("y0", ey, r), ("y1", my, r - self.W)]
 
     def drop(self, i: int, r: float, x: float, y: float) -> None:
-        p = np.array([x, y, self.top + 2.0 * r])
+        self.walls = self._walls(r)
+        p: Vec = (x, y, self.top + 2.0 * r)
         contacts: list = []
         left: tuple = ()  # spheres it just left: moving down away from them, it cannot meet them again
         for _ in range(MAX_MOVES):
@@ -101,109 +202,111 @@ class _Deposit:
             if done:
                 break
         # round-off of the last move must not leave a centre outside the walls
-        p[0], p[1], p[2] = min(max(p[0], r), self.L - r), min(max(p[1], r), self.W - r), max(p[2], r)
+        p = (min(max(p[0], r), self.L - r), min(max(p[1], r), self.W - r), max(p[2], r))
         self.cols.add(i, p, r)
         self.placed += 1
         self.top = max(self.top, p[2] + r)
 
-    def _neighbours(self, p: np.ndarray, reach: int = 1) -> np.ndarray:
-        return self.cols.near(p[0], p[1], reach)
-
-    def _fall(self, p: np.ndarray, r: float, left: tuple):
+    def _fall(self, p: Vec, r: float, left: tuple):
         """Straight down to the first sphere below or the plate."""
-        nb = self._neighbours(p)
-        if left:
-            nb = nb[~np.isin(nb, left)]
-        if len(nb):
-            c, R = self.cols.xyz[nb], self.cols.r[nb] + r
+        nb = self.cols.near(p[0], p[1])
+        for j in left:  # (each sphere is in one column: at most once)
+            if j in nb:
+                nb.remove(j)
+        if nb:
+            idx = np.array(nb, dtype=np.int64)
+            c, R = self.cols.xyz[idx], self.cols.r[idx] + r
             d2 = (c[:, 0] - p[0]) ** 2 + (c[:, 1] - p[1]) ** 2
             inside = d2 < R * R
             zc = np.where(inside, c[:, 2] + np.sqrt(np.maximum(R * R - d2, 0.0)), -np.inf)
             zc[zc > p[2] + 1e-9 * r] = -np.inf  # above it: not in its way down
             k = int(np.argmax(zc))
             if zc[k] > r:
-                return np.array([p[0], p[1], float(zc[k])]), [("s", int(nb[k]))], False
-        return np.array([p[0], p[1], r]), [], True  # on the plate
+                return (p[0], p[1], float(zc[k])), [("s", nb[k])], False
+        return (p[0], p[1], r), [], True  # on the plate
 
-    def _surface(self, con, r: float):
-        """A constraint as (kind, centre or normal, radius or offset)."""
+    def _surface(self, con, r: float) -> tuple[str, Vec, float]:
+        """A constraint as (kind, centre or normal, radius or offset), for the sphere being dropped."""
         if con[0] == "s":
             j = con[1]
-            return "s", self.cols.xyz[j], self.cols.r[j] + r
-        name, m, q = next(w for w in self._walls(r) if w[0] == con[0])
+            return "s", self.cols.pts[j], self.cols.rad[j] + r
+        name, m, q = next(w for w in self.walls if w[0] == con[0])
         return "p", m, q
 
-    def _circle(self, p: np.ndarray, r: float, contacts: list):
+    def _circle(self, p: Vec, r: float, contacts: list):
         """The path of a sphere held by its contacts: a circle (centre, radius, e1 towards its lowest
         point, e2) and the angles of the start and of the end (one sphere: its equator, where the
         rolling sphere leaves it; two constraints: the lowest point)."""
         if len(contacts) == 1:
             _, c, R = self._surface(contacts[0], r)
-            u = p - c
-            u[2] = 0.0
-            nu = np.linalg.norm(u)
-            u = u / nu if nu > 1e-15 * R else np.array([1.0, 0.0, 0.0])
-            e1, e2 = np.array([0.0, 0.0, -1.0]), u
-            phi0 = math.atan2(float((p - c) @ e2), float((p - c) @ e1))
-            return c, R, e1, e2, phi0, math.pi / 2
+            w = (p[0] - c[0], p[1] - c[1], p[2] - c[2])
+            u = (w[0], w[1], 0.0)
+            nu = math.sqrt(_dot(u, u))
+            e2 = (u[0] / nu, u[1] / nu, u[2] / nu) if nu > 1e-15 * R else (1.0, 0.0, 0.0)
+            phi0 = math.atan2(_dot(w, e2), _axis_dot(DOWN, w))
+            return c, R, DOWN, e2, phi0, math.pi / 2
         (k1, a1, b1), (k2, a2, b2) = (self._surface(cn, r) for cn in contacts)
         if k1 == "p" and k2 == "p":
             return None
         if k1 == "p":
             (k1, a1, b1), (k2, a2, b2) = (k2, a2, b2), (k1, a1, b1)
         if k2 == "s":  # two spheres
-            d = a2 - a1
-            dist = float(np.linalg.norm(d))
-            n = d / dist
+            d = (a2[0] - a1[0], a2[1] - a1[1], a2[2] - a1[2])
+            dist = math.sqrt(_dot(d, d))
+            n = (d[0] / dist, d[1] / dist, d[2] / dist)
             a = (dist * dist + b1 * b1 - b2 * b2) / (2 * dist)
-            c0, rho2 = a1 + a * n, b1 * b1 - a * a
+            c0, rho2 = (a1[0] + a * n[0], a1[1] + a * n[1], a1[2] + a * n[2]), b1 * b1 - a * a
         else:  # a sphere and a wall: the centre plane m . p = q
             n = a2
-            s = float(a1 @ n) - b2
-            c0, rho2 = a1 - s * n, b1 * b1 - s * s
+            s = _axis_dot(n, a1) - b2
+            c0, rho2 = (a1[0] - s * n[0], a1[1] - s * n[1], a1[2] - s * n[2]), b1 * b1 - s * s
         if rho2 <= 0:
             return None
-        down = np.array([0.0, 0.0, -1.0])
-        e1 = down - (down @ n) * n
-        ne = np.linalg.norm(e1)
+        dn = _axis_dot(DOWN, n)
+        e1 = (DOWN[0] - dn * n[0], DOWN[1] - dn * n[1], DOWN[2] - dn * n[2])
+        ne = math.sqrt(_dot(e1, e1))
         if ne < 1e-12:  # a horizontal circle: no way down
             return None
-        e1 /= ne
-        e2 = np.cross(n, e1)
+        e1 = (e1[0] / ne, e1[1] / ne, e1[2] / ne)
+        e2 = (n[1] * e1[2] - n[2] * e1[1], n[2] * e1[0] - n[0] * e1[2], n[0] * e1[1] - n[1] * e1[0])  # n x e1
         rho = math.sqrt(rho2)
-        phi0 = math.atan2(float((p - c0) @ e2), float((p - c0) @ e1))
+        w = (p[0] - c0[0], p[1] - c0[1], p[2] - c0[2])
+        phi0 = math.atan2(_dot(w, e2), _dot(w, e1))
         return c0, rho, e1, e2, phi0, 0.0
 
-    def _normal(self, con, p: np.ndarray, r: float) -> np.ndarray:
+    def _normal(self, con, p: Vec, r: float) -> Vec:
         """Unit normal of a contact, pointing into the moving sphere."""
         kind, a, _ = self._surface(con, r)
         if kind == "p":
             return a
-        v = p - a
-        return v / np.linalg.norm(v)
+        v = (p[0] - a[0], p[1] - a[1], p[2] - a[2])
+        nv = math.sqrt(_dot(v, v))
+        return (v[0] / nv, v[1] / nv, v[2] / nv)
 
-    def _choose(self, p: np.ndarray, r: float, contacts: list) -> list | None:
-        """Which contacts the sphere moves on next, or None if it is held. The options are a free
-        fall, a roll on one contact, or a roll along the circle of two; an option counts when it
-        goes down and moves into no other contact (gravity outside the cone of the contact normals
-        leaves such a direction: Farkas); the steepest is taken."""
-        g = np.array([0.0, 0.0, -1.0])
+    def _choose(self, p: Vec, r: float, contacts: list):
+        """Which contacts the sphere moves on next, or None if it is held, with the circle of the two
+        it rolls on (None for a fall or a roll on one). The options are a free fall, a roll on one
+        contact, or a roll along the circle of two; an option counts when it goes down and moves into
+        no other contact (gravity outside the cone of the contact normals leaves such a direction:
+        Farkas); the steepest is taken."""
+        g = DOWN
         normals = [self._normal(cn, p, r) for cn in contacts]
-        tol = 1e-9
 
-        def feasible(d: np.ndarray, skip: tuple[int, ...]) -> bool:
-            return all(normals[k] @ d >= -tol for k in range(len(contacts)) if k not in skip)
+        def feasible(d: Vec, skip: tuple[int, ...]) -> bool:
+            return all(_dot_at_least(normals[k], d, -TOL) for k in range(len(contacts)) if k not in skip)
 
-        options: list[tuple[float, list]] = []
-        if feasible(g, ()):
-            options.append((-1.0, []))
+        options: list[tuple[float, list, tuple | None]] = []
+        if all(_axis_dot(g, nk) >= -TOL for nk in normals):
+            options.append((-1.0, [], None))
         for i, cn in enumerate(contacts):
-            if normals[i] @ g >= -tol:
+            ni = normals[i]
+            gn = _axis_dot(g, ni)
+            if gn >= -TOL:
                 continue  # gravity pulls it off this contact: no roll on it
-            d = g - (g @ normals[i]) * normals[i]
-            nd = float(np.linalg.norm(d))
-            if nd > 1e-12 and feasible(d / nd, (i,)):
-                options.append((float(d[2] / nd), [cn]))
+            d = (g[0] - gn * ni[0], g[1] - gn * ni[1], g[2] - gn * ni[2])
+            nd = math.sqrt(_dot(d, d))
+            if nd > 1e-12 and feasible((d[0] / nd, d[1] / nd, d[2] / nd), (i,)):
+                options.append((d[2] / nd, [cn], None))
         for i in range(len(contacts)):
             for j in range(i + 1, len(contacts)):
                 pair = [contacts[i], contacts[j]]
@@ -211,21 +314,21 @@ class _Deposit:
                 if path is None:
                     continue
                 _, _, e1, e2, phi0, phi_end = path
-                direction = 1.0 if phi_end >= phi0 else -1.0
-                t = direction * (-math.sin(phi0) * e1 + math.cos(phi0) * e2)
+                t = _tangent(e1, e2, phi0, phi_end)
                 # both contacts must push: what gravity puts across the path, they carry
-                across = g - (g @ t) * t
-                lam, *_ = np.linalg.lstsq(np.column_stack([normals[i], normals[j]]), -across, rcond=None)
-                if np.all(lam >= -tol) and feasible(t, (i, j)):
-                    options.append((float(t[2]), pair))
-        down = [o for o in options if o[0] < -tol]
+                gt = _axis_dot(g, t)
+                across = (g[0] - gt * t[0], g[1] - gt * t[1], g[2] - gt * t[2])
+                if feasible(t, (i, j)) and _pushes(normals[i], normals[j], across):
+                    options.append((t[2], pair, path))
+        down = [o for o in options if o[0] < -TOL]
         if not down:
-            return None
-        return min(down, key=lambda o: o[0])[1]
+            return None, None
+        _, chosen, path = min(down, key=lambda o: o[0])
+        return chosen, path
 
-    def _roll(self, p: np.ndarray, r: float, contacts: list):
+    def _roll(self, p: Vec, r: float, contacts: list):
         """One move along the contacts; returns (p, contacts, at rest, spheres it left)."""
-        chosen = self._choose(p, r, contacts)
+        chosen, path = self._choose(p, r, contacts)
         if chosen is None:
             return p, contacts, True, ()  # held: at rest
         left = tuple(cn[1] for cn in contacts if cn[0] == "s" and cn not in chosen)
@@ -233,47 +336,67 @@ class _Deposit:
         spheres = [cn for cn in contacts if cn[0] == "s"]
         if not spheres:
             return p, [], False, left  # a free fall (or along a wall)
-        path = self._circle(p, r, contacts)
+        if path is None:  # a roll on one (_choose has the circle of a pair already)
+            path = self._circle(p, r, contacts)
         if path is None:
             return p, contacts, True, ()  # no way down along the contacts: left where it is
         c0, rho, e1, e2, phi0, phi_end = path
+        tangent = _tangent(e1, e2, phi0, phi_end)
         # obstacles: the other spheres near the path, the side walls, the plate
-        held = {cn[1] for cn in spheres}
-        nb = np.array([j for j in self._neighbours(c0, reach=2) if j not in held], dtype=np.int64)
-        best, event = phi_end, None
-        direction = 1.0 if phi_end >= phi0 else -1.0
-        tangent = direction * (-math.sin(phi0) * e1 + math.cos(phi0) * e2)
-        if len(nb):
-            cm, Rm = self.cols.xyz[nb], self.cols.r[nb] + r
-            rel = p - cm
-            into = (np.linalg.norm(rel, axis=1) - Rm <= 1e-9 * r) & (rel @ tangent < 0)
-            if into.any():  # touching one already and heading into it: it is a contact now
-                return p, contacts + [("s", int(nb[np.flatnonzero(into)[0]]))], False, ()
-            w = c0 - cm
-            a = 2 * rho * (w @ e1)
-            b = 2 * rho * (w @ e2)
-            cc = Rm * Rm - rho * rho - np.einsum("ij,ij->i", w, w)
-            phi, k = _first_root(a, b, cc, phi0, best)
-            if k >= 0:
-                best, event = phi, ("s", int(nb[k]))
+        nb = self.cols.near(c0[0], c0[1], reach=2)
+        for cn in spheres:  # less those it rolls on (each sphere is in one column: at most once)
+            if cn[1] in nb:
+                nb.remove(cn[1])
         names = {cn[0] for cn in contacts}
-        planes = [w for w in self._walls(r) if w[0] not in names] + [("plate", np.array([0.0, 0.0, 1.0]), r)]
-        for name, m, q in planes:  # m . (c0 + rho (cos e1 + sin e2)) = q
-            if float(m @ p) - q <= 1e-12 * r and float(m @ tangent) < 0:
-                best, event = phi0, (name,)  # on that plane already and heading through it
-                break
-            phi, k = _first_root(np.array([rho * (m @ e1)]), np.array([rho * (m @ e2)]), np.array([q - m @ c0]), phi0, best)
+        planes = [w for w in self.walls if w[0] not in names] + [("plate", UP, r)]
+        through = next((name for name, m, q in planes  # on that plane already and heading through it
+                        if _axis_dot(m, p) - q <= 1e-12 * r and _axis_dot(m, tangent) < 0), None)
+        best, event = phi_end, None
+        if nb:
+            idx = np.array(nb, dtype=np.int64)
+            cm, Rm = self.cols.xyz[idx], self.cols.r[idx] + r
+            rel = np.array(p) - cm
+            # |rel| as np.linalg.norm(rel, axis=1) computes it
+            touching = np.sqrt(np.add.reduce(rel * rel, axis=1)) - Rm <= 1e-9 * r
+            if touching.any():
+                into = touching & (rel @ np.array(tangent) < 0)
+                if into.any():  # touching one already and heading into it: it is a contact now
+                    return p, contacts + [("s", nb[int(np.flatnonzero(into)[0])])], False, ()
+            if through is None:  # (else that plane comes first)
+                w = np.array(c0) - cm
+                a = 2 * rho * (w @ np.array(e1))
+                b = 2 * rho * (w @ np.array(e2))
+                cc = Rm * Rm - rho * rho - np.einsum("ij,ij->i", w, w)
+                phi, k = _first_root(a, b, cc, phi0, best)
+                if k >= 0:
+                    best, event = phi, ("s", nb[k])
+        if through is not None:
+            best, event = phi0, (through,)
+        else:  # m . (c0 + rho (cos e1 + sin e2)) = q
+            # hypot(a, b) = rho |(m . e1, m . e2)| <= rho (e1, e2 orthonormal), but for round-off
+            phi, k = _first_plane_root([rho * _axis_dot(m, e1) for _, m, _ in planes],
+                                       [rho * _axis_dot(m, e2) for _, m, _ in planes],
+                                       [q - _axis_dot(m, c0) for _, m, q in planes], phi0, best, rho * (1 + 1e-12))
             if k >= 0:
-                best, event = phi, (name,)
-        p = c0 + rho * (math.cos(best) * e1 + math.sin(best) * e2)
+                best, event = phi, (planes[k][0],)
+        cb, sb = math.cos(best), math.sin(best)
+        p = (c0[0] + rho * (cb * e1[0] + sb * e2[0]), c0[1] + rho * (cb * e1[1] + sb * e2[1]),
+             c0[2] + rho * (cb * e1[2] + sb * e2[2]))
         if event is None:
             if len(contacts) == 1:
                 return p, [], False, (contacts[0][1],)  # over the equator: it falls again
             return p, contacts, False, ()  # the bottom of the groove: held, or rolls on one (next move)
         if event[0] == "plate":
-            p[2] = r
-            return p, contacts, True, ()
+            return (p[0], p[1], r), contacts, True, ()
         return p, contacts + [event], False, ()
+
+
+def _tangent(e1: Vec, e2: Vec, phi0: float, phi_end: float) -> Vec:
+    """The unit tangent at phi0 of the circle (e1, e2), pointing towards phi_end."""
+    direction = 1.0 if phi_end >= phi0 else -1.0
+    s, c = -math.sin(phi0), math.cos(phi0)
+    return (direction * (s * e1[0] + c * e2[0]), direction * (s * e1[1] + c * e2[1]),
+            direction * (s * e1[2] + c * e2[2]))
 
 
 def overlapping(xyz: np.ndarray, radii: np.ndarray, tol: float = 1e-6) -> np.ndarray:
@@ -305,8 +428,8 @@ def deposit(radii: np.ndarray, length: float, width: float, rng: np.random.Gener
         p = b_xyz[j].copy()
         p[0], p[1] = min(max(p[0], 0.0), length), min(max(p[1], 0.0), width)
         dep.cols.add(j, p, float(b_r[j]))
+        dep.cols.set_centre(j, b_xyz[j], float(b_r[j]))  # its own centre (the columns only need the clipped one)
         dep.top = max(dep.top, float(p[2] + b_r[j]))
-    dep.cols.xyz[:nb] = b_xyz  # their own centres (the columns only need the clipped ones)
     for i, r in enumerate(radii):
         dep.drop(nb + i, float(r), rng.uniform(r, length - r), rng.uniform(r, width - r))
     for _ in range(5):
