@@ -44,12 +44,16 @@ def test_a_blade_over_a_flat_bed_leaves_a_layer_of_the_requested_thickness(tmp_p
     assert rise == pytest.approx(thickness, abs=R)
     assert sp["layer_thickness_m"] == pytest.approx(rise, rel=1e-9)
     # nothing is left above the blade's edge (but for a particle pressed into the passing blade's lower face
-    # by the heap, by its contact overlap: at most 0.2 r on impact, and up to about 0.3 r near the chamber's
-    # wall at the end, where the heap jams the powder between itself and the wall), nothing off the bed
-    top_new, near_end = new_xyz[:, 2] + new_r, new_xyz[:, 0] > 0.8e-3 - 6 * R
+    # by the heap, by its contact overlap: at most 0.2 r on impact, and up to about 0.3 r within a few
+    # diameters of the end walls, where the powder is jammed between the blade or the heap and the wall)
+    top_new = new_xyz[:, 2] + new_r
+    near_end = (new_xyz[:, 0] < 6 * R) | (new_xyz[:, 0] > 0.8e-3 - 6 * R)
     assert top_new[~near_end].max() <= sp["blade_edge_m"] + 0.2 * R
     assert top_new.max() <= sp["blade_edge_m"] + 0.35 * R
-    assert (new_xyz[:, 0] >= new_r).all() and (new_xyz[:, 0] <= 0.8e-3 - new_r).all()
+    slack = 0.05 * new_r  # a particle pressed against an end wall overlaps it a little: it is on the bed
+    assert (new_xyz[:, 0] >= new_r - slack).all() and (new_xyz[:, 0] <= 0.8e-3 - new_r + slack).all()
+    # and such particles are kept: some touch the wall at x = 0 and some the chamber's at x = L
+    assert (new_xyz[:, 0] < new_r).any() and (new_xyz[:, 0] > 0.8e-3 - new_r).any()
     # the layer below stays where it was, to the bit
     np.testing.assert_array_equal(bed.xyz[: len(r)], xyz)
     # spread once: the same call again reads the cache

@@ -43,7 +43,8 @@ from .pour import pour_parameters
 SPREAD_EXCESS = 1.0  # powder brought in, over what fills the previous surface up to the blade's edge at 0.58 solid fraction
 SPREAD_ALGORITHM = 4  # bump when the recipe changes: invalidates cached spreads
 MAX_SETTLE = 5e-2  # s of settling after the blade has passed, at most (its last largest speed is recorded): the layer the
-# blade leaves creeps on for 20-30 ms (the 2 mm example's came to rest 32 ms after the blade)
+# blade leaves creeps on for tens of ms (the two-layer example's came to rest 41 ms after the blade)
+WALL_SLACK = 0.05  # of r: a new particle this far past an end of the bed, pressed against its wall, is still on it
 
 
 def mean_surface(scene: Scene, xyz: np.ndarray, r: np.ndarray) -> float:
@@ -183,6 +184,11 @@ def _spread(scene: Scene, previous: bed_mod.BedData, xyz: np.ndarray, held: np.n
             lmp.commands_string(deck)
             lmp.command(f"run {blade_steps}")
             lmp.command("unfix blade")  # past the bed's end: the settle goes on without it
+            # what fell beyond the chamber's wall is off the bed and can touch nothing on it: it
+            # would only cost the settle (a fifth of its atoms in the two-layer example)
+            lmp.command(f"region trough block {fmt(b.length + blade)} INF INF INF INF INF units box")
+            lmp.command("delete_atoms region trough compress no")  # ids kept: atom k + 1 is still sphere ids[k]
+            n_trough = int(sim.sum()) - lmp.get_natoms()
             while settle_steps * dt < MAX_SETTLE:
                 lmp.command(f"run {chunk} pre no post no")
                 settle_steps += chunk
@@ -197,17 +203,23 @@ def _spread(scene: Scene, previous: bed_mod.BedData, xyz: np.ndarray, held: np.n
             n = lmp.extract_setting("nlocal")
             tag = lmp.numpy.extract_atom("id")[:n].copy()
             x = lmp.numpy.extract_atom("x")[:n].copy()
-            if lmp.get_natoms() != sim.sum():
-                raise RuntimeError(f"the recoat lost atoms: {int(sim.sum()) - lmp.get_natoms()}")
+            if lmp.get_natoms() != sim.sum() - n_trough:
+                raise RuntimeError(f"the recoat lost atoms: {int(sim.sum()) - n_trough - lmp.get_natoms()}")
         finally:
             lmp.close()
-    x_sim, x = x[np.argsort(tag)], allxyz.copy()
-    x[sim] = x_sim
-    if not untouched(xyz[~sim[: len(r_old)]], r_old[~sim[: len(r_old)]], x[len(r_old):], r_new):
+    ids = np.flatnonzero(sim)  # atom k + 1 of the recoat is sphere ids[k]
+    x_lmp, x = x, np.full_like(allxyz, np.nan)  # NaN: removed from the trough
+    x[~sim] = allxyz[~sim]
+    x[ids[tag - 1]] = x_lmp
+    there = np.isfinite(x[len(r_old):, 0])
+    if not untouched(xyz[~sim[: len(r_old)]], r_old[~sim[: len(r_old)]], x[len(r_old):][there], r_new[there]):
         raise RuntimeError("the recoat's new powder reached the held spheres it left out (slswf.engines.lammps.recoat.in_reach)")
     n_old = len(r_old)
     old_now, new_now = x[:n_old], x[n_old:]
-    keep = (new_now[:, 0] <= b.length - r_new) & (new_now[:, 0] >= r_new)  # on the bed, not overhanging its end
+    # on the bed: not past its ends, but for the contact overlap of a particle resting against the wall at
+    # x = 0 or the chamber's at x = L (under 2 % of r measured; what the blade pushed over lies beyond)
+    slack = WALL_SLACK * r_new
+    keep = (new_now[:, 0] <= b.length - r_new + slack) & (new_now[:, 0] >= r_new - slack)
     out_xyz, out_r = np.r_[old_now, new_now[keep]], np.r_[r_old, r_new[keep]]
     bed_mod.write_data(work / "bed.data", out_xyz, out_r, scene.material.density,
                        bed_mod.data_box(b.length, b.width, out_xyz, out_r))
