@@ -61,7 +61,8 @@ def draw_temperature_field(case: Case):
     vmin = case.scene.bed.temperature
     vmax = max(float(f.temperature.max()) for f in frames)
     b = case.scene.bed
-    fig, axes = subplots(2, 1, figsize=(7, 5.2)) if b.width < 0.6 * b.length else subplots(1, 2, figsize=(9, 4.4))
+    fig, axes = (subplots(2, 1, figsize=(7, 5.2), margins=(0.6, 0.2, 0.5, 0.3)) if b.width < 0.6 * b.length
+                 else subplots(1, 2, figsize=(9, 4.4), margins=(0.6, 0.2, 0.5, 0.4)))
     for ax, f in zip(axes, frames):
         im = _top_view(ax, case, f.temperature, vmin, max(vmax, vmin + 1), f"t = {f.time * 1e3:.2f} ms, max {f.temperature.max() - 273.15:.0f} °C (cyan: T ≥ T_s)")
         for track in case.scene.laser.tracks:
@@ -114,7 +115,7 @@ def temperature_movie(case: Case, path: Path, fps: int = 10) -> Path | None:
 
 def draw_temperature_vs_time(case: Case, ts: pd.DataFrame):
     """Maximum and mean temperature against time (the seed paper's Fig. 10)."""
-    fig, ax = subplots(figsize=(6, 3.8))
+    fig, ax = subplots(figsize=(6, 3.8), margins=(0.7, 0.15, 0.5, 0.3))
     t = ts["time_s"] * 1e3
     ax.plot(t, ts["max_temperature_K"] - 273.15, label="maximum")
     ax.plot(t, ts["mean_temperature_K"] - 273.15, label="mean")
@@ -130,7 +131,7 @@ def draw_temperature_vs_time(case: Case, ts: pd.DataFrame):
 
 def draw_melt_pool_vs_time(case: Case, ts: pd.DataFrame):
     """Melt-pool size against time (the seed paper's Fig. 12)."""
-    fig, ax = subplots(figsize=(6, 3.8))
+    fig, ax = subplots(figsize=(6, 3.8), margins=(0.7, 0.7, 0.5, 0.3))
     t = ts["time_s"] * 1e3
     ax.plot(t, ts["melt_area_m2"] * 1e6, label="melt pool (T ≥ T_s now)")
     ax.plot(t, ts["fused_area_m2"] * 1e6, "k--", lw=1, label="fused so far (T_s reached at any step)")
@@ -148,7 +149,8 @@ def draw_fused_region(case: Case, ax=None):
     """Fused region (fused at any step) seen from above, with its boundary (Fig. 13), on `ax` or
     a figure of its own."""
     if ax is None:
-        _, ax = subplots(figsize=(7, 2.8))
+        b = case.scene.bed  # as tall as the bed's top view needs beside its colour bar: a square bed too fills the width
+        _, ax = subplots(figsize=(7, min(6.0, max(2.8, 5.2 * b.width / b.length + 0.85))), margins=(0.6, 0.2, 0.5, 0.35))
     img = case.fused_image()
     extent = _extent(case)
     pk = case.particles["peak_temperature_K"].to_numpy()

@@ -20,9 +20,18 @@ class Figure(matplotlib.figure.Figure):
         return buf.getvalue()
 
 
-def subplots(nrows: int = 1, ncols: int = 1, figsize: tuple[float, float] = (6, 4), **kw: Any) -> tuple[Figure, Any]:
-    """Like pyplot.subplots with constrained layout."""
-    fig = Figure(figsize=figsize, layout="constrained")
+def subplots(nrows: int = 1, ncols: int = 1, figsize: tuple[float, float] = (6, 4),
+             margins: tuple[float, float, float, float] | None = None, **kw: Any) -> tuple[Figure, Any]:
+    """Like pyplot.subplots with constrained layout, or with fixed `margins` (left, right, bottom,
+    top, in inches) for the figures every case draws: constrained layout measures every label
+    before drawing, a third to a half of a simple figure's cost."""
+    if margins is None:
+        fig = Figure(figsize=figsize, layout="constrained")
+        return fig, fig.subplots(nrows, ncols, **kw)
+    fig = Figure(figsize=figsize)
+    left, right, bottom, top = margins
+    w, h = figsize
+    fig.subplots_adjust(left=left / w, right=1 - right / w, bottom=bottom / h, top=1 - top / h)
     return fig, fig.subplots(nrows, ncols, **kw)
 
 
