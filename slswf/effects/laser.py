@@ -257,7 +257,7 @@ def absorption_figure(case, depth: np.ndarray, energy: np.ndarray, penetration: 
     r = float(case.particles["radius_m"].mean())
     bins = np.arange(0.0, depth.max() + r, r / 2)
     share, edges = np.histogram(depth, bins=bins, weights=energy / energy.sum())
-    fig, ax = subplots(figsize=(6, 3.8))
+    fig, ax = subplots(figsize=(6, 3.8), margins=(0.7, 0.15, 0.5, 0.3))
     ax.bar(edges[:-1] * 1e6, share, width=np.diff(edges) * 1e6, align="edge", color="C1", alpha=0.7, label="share per depth bin")
     order = np.argsort(depth)
     ax.plot(depth[order] * 1e6, np.cumsum(energy[order]) / energy.sum(), "k-", lw=1, label="share above this depth")
