@@ -41,7 +41,7 @@ from .mpi import new_lammps, working_directory
 from .pour import pour_parameters
 
 SPREAD_EXCESS = 1.0  # powder brought in, over what fills the previous surface up to the blade's edge at 0.58 solid fraction
-SPREAD_ALGORITHM = 4  # bump when the recipe changes: invalidates cached spreads
+SPREAD_ALGORITHM = 5  # bump when the recipe changes: invalidates cached spreads
 MAX_SETTLE = 5e-2  # s of settling after the blade has passed, at most (its last largest speed is recorded): the layer the
 # blade leaves creeps on for tens of ms (the two-layer example's came to rest 41 ms after the blade)
 WALL_SLACK = 0.05  # of r: a new particle this far past an end of the bed, pressed against its wall, is still on it
