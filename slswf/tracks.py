@@ -165,7 +165,7 @@ def draw_cross_section(case, table: pd.DataFrame):
     _, nrm = _frame(beam.tracks[0])
     xyz, r = case.xyz, case.radius
     across, z = xyz[:, :2] @ nrm * 1e3, xyz[:, 2] * 1e3
-    fig, ax = subplots(figsize=(7, 3.2))
+    fig, ax = subplots(figsize=(7, 3.2), margins=(0.6, 0.2, 0.5, 0.5))  # drawn by every layer of a hatched build
     cold = k < 0
     ax.add_collection(EllipseCollection(2 * r[cold] * 1e3, 2 * r[cold] * 1e3, 0, units="xy", offsets=np.c_[across[cold], z[cold]],
                                         offset_transform=ax.transData, facecolors="0.85", edgecolors="none"))
