@@ -147,6 +147,9 @@ def test_a_build_carries_temperatures_and_fused_flags_from_layer_to_layer(tmp_pa
     # the spread layer is recorded, and where the time went
     sp = summary["layers"][1]["spread"]
     assert sp["layer_thickness_m"] == pytest.approx(120e-6, abs=R)
+    # both spread layers came to rest before heating (the blade clears the chamber wall's top, pinching nothing)
+    assert all(summary["layers"][k]["spread"]["settled"] for k in (1, 2))
+    assert not any("still moving" in w for w in summary["warnings"])
     assert set(summary["timing"]) == {"bed_s", "spread_s", "prepare_s", "engine_s", "analysis_s", "figures_s", "merge_s"}
     assert summary["timing"]["spread_s"] > 0
     # the build reopens through the API, its cross-section across tracks and layers drawn

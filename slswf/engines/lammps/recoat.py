@@ -7,8 +7,8 @@ struck, the 95th percentile of its surface's height). The new powder (what fills
 layer's mean surface up to the blade's edge at a solid fraction of 0.58) is first dropped and rolled onto the previous layer (slswf/core/deposition.py: a heap at
 rest, as the pour's deposition); LAMMPS then moves the blade over it from x = 0 to past the bed's
 end at `layers.recoater_speed`, striking off the powder above its edge and pushing it over the
-build chamber's wall at the bed's end (x = length, up to the blade's edge: the layer ends against
-it), then removes the blade and lets what is left settle to the pour's rest criterion (the layer
+build chamber's wall at the bed's end (x = length, its top half a largest radius below the blade's
+edge: the layer ends against it), then removes the blade and lets what is left settle to the pour's rest criterion (the layer
 the blade leaves creeps on for a few tens of ms). Only the held spheres the new powder can reach
 take part (`in_reach`): the rest are fixed and out of reach, and leaving them out changes no
 force. The previous layers are held where they are: their fused particles are one body, and
@@ -41,9 +41,12 @@ from .mpi import new_lammps, working_directory
 from .pour import pour_parameters
 
 SPREAD_EXCESS = 1.0  # powder brought in, over what fills the previous surface up to the blade's edge at 0.58 solid fraction
-SPREAD_ALGORITHM = 5  # bump when the recipe changes: invalidates cached spreads
+SPREAD_ALGORITHM = 6  # bump when the recipe changes: invalidates cached spreads
 MAX_SETTLE = 5e-2  # s of settling after the blade has passed, at most (its last largest speed is recorded): the layer the
 # blade leaves creeps on for tens of ms (the two-layer example's came to rest 41 ms after the blade)
+CHAMBER_CLEARANCE = 0.5  # of the largest radius: the chamber wall's top below the blade's edge (the blade's clearance
+# over the machine's deck). With none the blade pinched particles against the wall's top and threw them up at ~0.1 m/s:
+# the two-layer example's third layer was still moving 50 ms later; with 0.25-1.0 r_max both spreads rest in 24-39 ms
 WALL_SLACK = 0.05  # of r: a new particle this far past an end of the bed, pressed against its wall, is still on it
 
 
@@ -171,7 +174,7 @@ def _spread(scene: Scene, previous: bed_mod.BedData, xyz: np.ndarray, held: np.n
         friction=fmt(params["friction"]), kr=fmt(params["kr"]), rolling_friction=fmt(params["rolling_friction"]),
         width=fmt(b.width), speed=fmt(lay.recoater_speed), gap=fmt(lay.thickness), blade_back=fmt(-blade),
         y_lo=fmt(-r_max), y_hi=fmt(b.width + r_max), z_blade=fmt(z_blade), z_top=fmt(z_top + r_max), z_lid=fmt(z_lid),
-        x_end=fmt(x_range[1] - r_max), timestep=fmt(dt), length=fmt(b.length), chamber_back=fmt(b.length + blade),
+        x_end=fmt(x_range[1] - r_max), timestep=fmt(dt), length=fmt(b.length), chamber_back=fmt(b.length + blade), z_chamber=fmt(z_blade - CHAMBER_CLEARANCE * r_max),
     )
     (work / "in.recoat.lammps").write_text(deck)
     v_rest = 1e-3 * math.sqrt(GRAVITY * float(radii.min()))
