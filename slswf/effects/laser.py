@@ -84,7 +84,7 @@ class SurfaceExposure:
         if rows is None:
             run_rows, run_j0, run_j1, who, n = self.row_runs, self.run_j0, self.run_j1, self.run_owner, self.n
         else:
-            run_rows, _, run_j0, run_j1, who = self._runs_of(rows)
+            run_rows, run_j0, run_j1, who = self._runs_of(rows)
             n = len(rows)
         absorbed = self.a * np.bincount(who[run_rows[i0]:run_rows[i1]], minlength=n,
                                         weights=_run_sums(run_rows, run_j0, run_j1, i0, i1, gx, cum))
@@ -103,7 +103,7 @@ class SurfaceExposure:
             where[rows] = np.arange(len(rows))
             mine = where[self.run_owner] >= 0
             ix = self.run_ix[mine]
-            self._rank = (rows, np.searchsorted(ix, np.arange(self.owner.shape[0] + 1)), ix, self.run_j0[mine], self.run_j1[mine],
+            self._rank = (rows, np.searchsorted(ix, np.arange(self.owner.shape[0] + 1)), self.run_j0[mine], self.run_j1[mine],
                           where[self.run_owner[mine]])
         return self._rank[1:]
 

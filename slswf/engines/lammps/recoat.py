@@ -50,9 +50,14 @@ CHAMBER_CLEARANCE = 0.5  # of the largest radius: the chamber wall's top below t
 WALL_SLACK = 0.05  # of r: a new particle this far past an end of the bed, pressed against its wall, is still on it
 
 
+def surface_grid(scene: Scene, r: np.ndarray) -> Grid:
+    """The pixel grid the recoat looks at a bed's top surface on (coarser than the analysis's)."""
+    return Grid.for_bed(scene.bed.length, scene.bed.width, float(r.min()), max_pixels=400_000)
+
+
 def mean_surface(scene: Scene, xyz: np.ndarray, r: np.ndarray) -> float:
     """Mean height of the bed's top surface over the pixels a vertical ray finds a sphere in (m)."""
-    grid = Grid.for_bed(scene.bed.length, scene.bed.width, float(r.min()), max_pixels=400_000)
+    grid = surface_grid(scene, r)
     return float(np.nanmean(surface_height(grid, xyz, r)))
 
 
@@ -73,7 +78,7 @@ def previous_top(scene: Scene, previous: bed_mod.BedData, xyz: np.ndarray) -> fl
     edge = (previous.info.get("spread") or {}).get("blade_edge_m")
     if edge is not None:
         return float(edge)
-    grid = Grid.for_bed(scene.bed.length, scene.bed.width, float(previous.radius.min()), max_pixels=400_000)
+    grid = surface_grid(scene, previous.radius)
     return float(np.nanpercentile(surface_height(grid, xyz, previous.radius), 95))
 
 
@@ -89,7 +94,7 @@ def in_reach(scene: Scene, xyz: np.ndarray, r: np.ndarray, r_new: np.ndarray) ->
     if not len(r_new):
         return np.ones(len(r), dtype=bool)
     p, r_max = float(r_new.min()), float(max(r.max(), r_new.max()))
-    grid = Grid.for_bed(scene.bed.length, scene.bed.width, float(r.min()), max_pixels=400_000)
+    grid = surface_grid(scene, r)
     centre = np.nan_to_num(surface_height(grid, xyz, r + p), nan=p)
     lowest = minimum_filter(centre, size=2 * int(math.ceil(2 * r_max / grid.h)) + 1, mode="nearest")
     ix = np.clip((xyz[:, 0] / grid.h).astype(int), 0, grid.nx - 1)
@@ -151,7 +156,8 @@ def _spread(scene: Scene, previous: bed_mod.BedData, xyz: np.ndarray, held: np.n
     rng = np.random.default_rng([scene.seed, layer])
     r_old = previous.radius
     z_blade = top + lay.thickness
-    fill = z_blade - mean_surface(scene, xyz, r_old)  # from the previous layer's mean surface to the blade's edge
+    surface_before = mean_surface(scene, xyz, r_old)
+    fill = z_blade - surface_before  # from the previous layer's mean surface to the blade's edge
     r_new = bed_mod.sample_radii(scene, rng, thickness=SPREAD_EXCESS * fill)
     new = deposit(r_new, b.length, b.width, rng, base=(xyz, r_old))
     t_placed = time.perf_counter()
@@ -189,7 +195,6 @@ def _spread(scene: Scene, previous: bed_mod.BedData, xyz: np.ndarray, held: np.n
             lmp.command("unfix blade")  # past the bed's end: the settle goes on without it
             # what fell beyond the chamber's wall is off the bed and can touch nothing on it: it
             # would only cost the settle (a fifth of its atoms in the two-layer example)
-            lmp.command(f"region trough block {fmt(b.length + blade)} INF INF INF INF INF units box")
             lmp.command("delete_atoms region trough compress no")  # ids kept: atom k + 1 is still sphere ids[k]
             n_trough = int(sim.sum()) - lmp.get_natoms()
             while settle_steps * dt < MAX_SETTLE:
@@ -205,13 +210,13 @@ def _spread(scene: Scene, previous: bed_mod.BedData, xyz: np.ndarray, held: np.n
                     break
             n = lmp.extract_setting("nlocal")
             tag = lmp.numpy.extract_atom("id")[:n].copy()
-            x = lmp.numpy.extract_atom("x")[:n].copy()
+            x_lmp = lmp.numpy.extract_atom("x")[:n].copy()
             if lmp.get_natoms() != sim.sum() - n_trough:
                 raise RuntimeError(f"the recoat lost atoms: {int(sim.sum()) - n_trough - lmp.get_natoms()}")
         finally:
             lmp.close()
     ids = np.flatnonzero(sim)  # atom k + 1 of the recoat is sphere ids[k]
-    x_lmp, x = x, np.full_like(allxyz, np.nan)  # NaN: removed from the trough
+    x = np.full_like(allxyz, np.nan)  # NaN: removed from the trough
     x[~sim] = allxyz[~sim]
     x[ids[tag - 1]] = x_lmp
     there = np.isfinite(x[len(r_old):, 0])
@@ -228,7 +233,6 @@ def _spread(scene: Scene, previous: bed_mod.BedData, xyz: np.ndarray, held: np.n
                        bed_mod.data_box(b.length, b.width, out_xyz, out_r))
     moved = np.linalg.norm(old_now - xyz, axis=1)
     top_after = mean_surface(scene, out_xyz, out_r)
-    surface_before = mean_surface(scene, xyz, r_old)
     t_end = time.perf_counter()
     stats = bed_mod.statistics(bed_mod.BedData(xyz=out_xyz, radius=out_r, density=scene.material.density), scene)
     return {"pour": params, "packing": "spread", "layer": layer, "stats": stats,
