@@ -61,8 +61,8 @@ def draw_temperature_field(case: Case):
     vmin = case.scene.bed.temperature
     vmax = max(float(f.temperature.max()) for f in frames)
     b = case.scene.bed
-    fig, axes = (subplots(2, 1, figsize=(7, 5.2), margins=(0.6, 0.2, 0.5, 0.3)) if b.width < 0.6 * b.length
-                 else subplots(1, 2, figsize=(9, 4.4), margins=(0.6, 0.2, 0.5, 0.4)))
+    fig, axes = (subplots(2, 1, figsize=(7, 5.2), margins=(0.6, 0.2, 0.5, 0.3), gaps=(0.0, 0.75)) if b.width < 0.6 * b.length
+                 else subplots(1, 2, figsize=(9, 4.4), margins=(0.6, 0.2, 0.5, 0.4), gaps=(0.75, 0.0)))
     for ax, f in zip(axes, frames):
         im = _top_view(ax, case, f.temperature, vmin, max(vmax, vmin + 1), f"t = {f.time * 1e3:.2f} ms, max {f.temperature.max() - 273.15:.0f} °C (cyan: T ≥ T_s)")
         for track in case.scene.laser.tracks:
@@ -145,9 +145,10 @@ def draw_melt_pool_vs_time(case: Case, ts: pd.DataFrame):
     return fig
 
 
-def draw_fused_region(case: Case, ax=None):
+def draw_fused_region(case: Case, ax=None, fused: dict | None = None):
     """Fused region (fused at any step) seen from above, with its boundary (Fig. 13), on `ax` or
-    a figure of its own."""
+    a figure of its own; `fused` is the case's summary.json `fused` where the caller has it (a
+    sweep: the title's figures are then not computed again)."""
     if ax is None:
         b = case.scene.bed  # as tall as the bed's top view needs beside its colour bar: a square bed too fills the width
         _, ax = subplots(figsize=(7, min(6.0, max(2.8, 5.2 * b.width / b.length + 0.85))), margins=(0.6, 0.2, 0.5, 0.35))
@@ -160,7 +161,7 @@ def draw_fused_region(case: Case, ax=None):
     ax.figure.colorbar(im, ax=ax, label="peak temperature (°C)", shrink=0.8)
     if img.any():
         ax.contour(img.T.astype(float), levels=[0.5], colors="red", linewidths=1.2, extent=extent, origin="lower")
-    f = case.fused()
+    f = case.fused() if fused is None else fused
     title = f"{case.scene.laser.power:g} W, {case.scene.laser.speed:g} m/s: fused {f['particles']} particles, {f['area_m2'] * 1e6:.3f} mm²"
     if f["particles"]:
         title += ", a continuous bead" if f["continuous"] else f" in {f['segments']} separate groups"

@@ -8,6 +8,7 @@ import pandas as pd
 from matplotlib.patches import Rectangle
 
 from .analysis import Case
+from .casefolder import read_summary
 from .core.figures import save, subplots
 from .report import draw_fused_region
 
@@ -15,7 +16,7 @@ from .report import draw_fused_region
 def _ok_cases(out: Path, table: pd.DataFrame):
     for _, r in table.iterrows():
         if r["status"] == "ok":
-            yield r, Case(out / r["case_dir"]), pd.read_csv(out / r["case_dir"] / "timeseries.csv")
+            yield r, Case(out / r["case_dir"]), pd.read_csv(out / r["case_dir"] / "timeseries.csv"), read_summary(out / r["case_dir"])
 
 
 def _label(r) -> str:
@@ -39,30 +40,33 @@ def draw(out: Path, table: pd.DataFrame) -> dict:
     if not cases:
         return {}
     drawn = {}
-    fig1, ax1 = subplots(figsize=(6.5, 4))
-    fig2, ax2 = subplots(figsize=(6.5, 4))
-    for r, case, ts in cases:
+    # fixed margins, not constrained layout: every sweep draws these (see core/figures.subplots)
+    fig1, ax1 = subplots(figsize=(6.5, 4), margins=(0.7, 0.15, 0.5, 0.3))
+    fig2, ax2 = subplots(figsize=(6.5, 4), margins=(0.7, 0.15, 0.5, 0.3))
+    for r, case, ts, _ in cases:
         ax1.plot(ts["time_s"] * 1e3, ts["max_temperature_K"] - 273.15, label=_label(r))
         line, = ax2.plot(ts["time_s"] * 1e3, ts["melt_area_m2"] * 1e6, label=_label(r))
         ax2.plot(ts["time_s"] * 1e3, ts["fused_area_m2"] * 1e6, ls="--", lw=0.8, color=line.get_color())
     ts_c = cases[0][1].ts_sinter - 273.15
     ax1.axhline(ts_c, color="grey", ls=":", label="sintering temperature")
     ax1.set(xlabel="time (ms)", ylabel="maximum temperature (°C)", title="maximum temperature (cf. seed paper Fig. 10)")
+    ax1.title.set_fontsize(10)
     ax2.set(xlabel="time (ms)", ylabel="melt-pool area, T ≥ T_s now (mm²)", title="melt pool (solid) and fused so far (dashed) (cf. Fig. 12)")
+    ax2.title.set_fontsize(10)
     for ax in (ax1, ax2):
         ax.legend(fontsize=7)
     drawn["max_temperature_vs_time.png"], drawn["melt_pool_vs_time.png"] = fig1, fig2
 
     n = len(cases)
-    fig, axes = subplots(n, 1, figsize=(7, 2.3 * n), squeeze=False)
-    for ax, (r, case, _) in zip(axes[:, 0], cases):
-        draw_fused_region(case, ax=ax)
+    fig, axes = subplots(n, 1, figsize=(7, 2.3 * n), margins=(0.6, 0.2, 0.5, 0.3), gaps=(0.0, 0.8), squeeze=False)
+    for ax, (r, case, _, summary) in zip(axes[:, 0], cases):
+        draw_fused_region(case, ax=ax, fused=(summary or {}).get("fused"))
     drawn["fused_regions.png"] = fig
 
     ok = table[table["status"] == "ok"]
     powers, speeds = sorted(ok["power_W"].unique()), sorted(ok["speed_m_s"].unique())
     if len(powers) * len(speeds) > 1:
-        fig, axes = subplots(1, 2, figsize=(9, 3.6))
+        fig, axes = subplots(1, 2, figsize=(9, 3.6), margins=(0.75, 0.15, 0.5, 0.35), gaps=(1.0, 0.0))
         for ax, col, label, scale in ((axes[0], "peak_temperature_C", "peak temperature (°C)", 1.0),
                                       (axes[1], "fused_area_m2", "fused area (mm²)", 1e6)):
             z = np.full((len(speeds), len(powers)), np.nan)
@@ -93,7 +97,7 @@ def draw_process_window(ok: pd.DataFrame):
     """The hatch's process window: the fused width adjacent tracks share against the area energy
     density P/(v h_s), filled where every track joined the one before, open where some did not,
     ringed red where particles passed the degradation temperature."""
-    fig, ax = subplots(figsize=(6.5, 4))
+    fig, ax = subplots(figsize=(6.5, 4), margins=(0.75, 0.15, 0.5, 0.3))
     e = ok["area_energy_density_J_m2"].to_numpy(float) / 1e4
     ov = ok["track_overlap_fraction"].to_numpy(float)
     said = ok["tracks_joined"].astype(str).str.lower()

@@ -5,6 +5,8 @@ import pandas as pd
 import pytest
 from click.testing import CliRunner
 
+from slswf import report, sweep_report
+from slswf.analysis import Case
 from slswf import sweeps as sweep_mod
 from slswf.cli import main
 
@@ -30,6 +32,37 @@ def test_sweep_table_and_trends(tmp_path):
     assert (table["energy_balance_error"] < 1e-2).all()
     figs = {p.name for p in (tmp_path / "figures").iterdir()}
     assert figs >= {"max_temperature_vs_time.png", "melt_pool_vs_time.png", "fused_regions.png", "power_speed_map.png"}
+    for name, fig in sweep_report.draw(tmp_path, table).items():  # drawn on fixed margins: nothing clipped or overlapping
+        labels_inside_and_apart(fig, name)
+    folder = tmp_path / table["case_dir"].iloc[0]
+    for name, fig in report.draw(Case(folder), pd.read_csv(folder / "timeseries.csv")).items():  # the case's own figures too
+        labels_inside_and_apart(fig, name)
+
+
+def _drawn_tick_labels(ax) -> list:
+    """The tick labels matplotlib draws: those of ticks inside the axis' view (it keeps others)."""
+    out = []
+    for axis in (ax.xaxis, ax.yaxis):
+        lo, hi = sorted(axis.get_view_interval())
+        pad = 1e-9 * (hi - lo)
+        out += [lab for tick in axis.get_major_ticks() if lo - pad <= tick.get_loc() <= hi + pad for lab in (tick.label1, tick.label2)]
+    return out
+
+
+def labels_inside_and_apart(fig, name: str) -> None:
+    """Every title, axis label and tick label inside the figure, and no two of them overlapping."""
+    fig.draw_without_rendering()
+    renderer = fig._get_renderer()
+    w, h = fig.bbox.width, fig.bbox.height
+    texts = [t for ax in fig.axes for t in [ax.title, ax.xaxis.label, ax.yaxis.label, *_drawn_tick_labels(ax)]
+             if t.get_visible() and t.get_text()]
+    boxes = [t.get_window_extent(renderer) for t in texts]
+    for t, b in zip(texts, boxes):
+        assert b.x0 >= -1 and b.y0 >= -1 and b.x1 <= w + 1 and b.y1 <= h + 1, (name, t.get_text(), b, w, h)
+    for k, a in enumerate(boxes):
+        for t, b in zip(texts[k + 1:], boxes[k + 1:]):
+            apart = a.x1 <= b.x0 + 1 or b.x1 <= a.x0 + 1 or a.y1 <= b.y0 + 1 or b.y1 <= a.y0 + 1
+            assert apart, (name, texts[k].get_text(), t.get_text())
 
 
 def test_resume_skips_finished_and_reruns_missing(tmp_path):

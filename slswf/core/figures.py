@@ -21,17 +21,22 @@ class Figure(matplotlib.figure.Figure):
 
 
 def subplots(nrows: int = 1, ncols: int = 1, figsize: tuple[float, float] = (6, 4),
-             margins: tuple[float, float, float, float] | None = None, **kw: Any) -> tuple[Figure, Any]:
+             margins: tuple[float, float, float, float] | None = None, gaps: tuple[float, float] = (0.0, 0.0),
+             **kw: Any) -> tuple[Figure, Any]:
     """Like pyplot.subplots with constrained layout, or with fixed `margins` (left, right, bottom,
-    top, in inches) for the figures every case draws: constrained layout measures every label
-    before drawing, a third to a half of a simple figure's cost."""
+    top, in inches) and `gaps` between the axes (across, down, in inches) for the figures every
+    case and sweep draws: constrained layout measures every label before drawing, a third to a
+    half of a simple figure's cost."""
     if margins is None:
         fig = Figure(figsize=figsize, layout="constrained")
         return fig, fig.subplots(nrows, ncols, **kw)
     fig = Figure(figsize=figsize)
     left, right, bottom, top = margins
     w, h = figsize
-    fig.subplots_adjust(left=left / w, right=1 - right / w, bottom=bottom / h, top=1 - top / h)
+    ax_w = (w - left - right - (ncols - 1) * gaps[0]) / ncols  # matplotlib takes the gaps as fractions of an axes
+    ax_h = (h - bottom - top - (nrows - 1) * gaps[1]) / nrows
+    fig.subplots_adjust(left=left / w, right=1 - right / w, bottom=bottom / h, top=1 - top / h,
+                        wspace=gaps[0] / ax_w, hspace=gaps[1] / ax_h)
     return fig, fig.subplots(nrows, ncols, **kw)
 
 
