@@ -9,10 +9,12 @@ are measured: `numerics.frozen_contacts = "slswf"` (the default: the callback's 
 over the fixed contacts, pair zero, no wall) and "lammps" (pair granular and wall/gran compute the
 contacts' forces and heat every step, as slswf 0.1 did).
 
-    python benchmarks/conduction_matvec.py [SIZES ...]   (default 10000 100000)"""
+    python benchmarks/conduction_matvec.py [SIZES ...] [--beam-radius M] [--repeats K]   (default 10000 100000, 3 repeats)"""
 from __future__ import annotations
 
 import argparse
+import shutil
+import statistics
 import time
 
 import numpy as np
@@ -44,13 +46,14 @@ def lengthened(s, k: int):
     return s.model_copy(update={"laser": s.laser.model_copy(update={"speed": s.laser.speed / k})})
 
 
-SEGMENTS = 4
+SEGMENTS = 8  # of STEPS steps: 7 x 20 steps measured, a second or more at 1e5 particles
 
 
-def step_ms(s, b, out, name) -> float:
+def step_ms(s, b, out, name, prepared=None) -> float:
     """Steady-state ms per step of scene s (see the module's docstring)."""
     sk = lengthened(s, SEGMENTS)
-    summ = case.run(sk, out / name, bed=b, prepared=case.prepare(sk, bed=b))
+    shutil.rmtree(out / name, ignore_errors=True)
+    summ = case.run(sk, out / name, bed=b, prepared=prepared or case.prepare(sk, bed=b))
     assert summ["status"] == "ok", summ["error"]
     return loop_ms_per_step(out / name)
 
@@ -61,6 +64,8 @@ def main(argv=None):
     ap.add_argument("--beam-radius", type=float, default=None,
                     help="m; default 1/12 of the bed's side (a third of the bed under the beam's reach); 200e-6 is the "
                          "seed paper's beam")
+    ap.add_argument("--repeats", type=int, default=3,
+                    help="step and matvec measured this many times, one after the other; the table gives medians (default 3)")
     a = ap.parse_args(argv)
     OUT.mkdir(exist_ok=True)
     rows = []
@@ -68,15 +73,24 @@ def main(argv=None):
         s, b = lattice_case(n, OUT, a.beam_radius)
         pair = s.model_copy(update={"numerics": s.numerics.model_copy(update={"frozen_contacts": "lammps"})})
         case.run(s, OUT / f"matvec-warm-{n}", bed=b)  # the first LAMMPS instance pays its loading
-        fast = step_ms(s, b, OUT, f"matvec-slswf-{n}")
-        slow = step_ms(pair, b, OUT, f"matvec-pair-{n}")
         model, _ = case.prepare(s, bed=b)
-        mv, contacts = matvec_ms(model)
-        rows.append({"particles": b.n, "contacts": contacts, "beam_radius_m": s.laser.radius, "step_ms_slswf": fast, "step_ms_pair_granular": slow,
-                     "matvec_ms": mv, "ratio_slswf": fast / mv, "ratio_pair_granular": slow / mv,
+        prepared = case.prepare(lengthened(s, SEGMENTS), bed=b)
+        steps, products = [], []
+        for _ in range(a.repeats):  # each step beside a matvec measured just after it: a change of load falls on both
+            steps.append(step_ms(s, b, OUT, f"matvec-slswf-{n}", prepared))
+            mv, contacts = matvec_ms(model)
+            products.append(mv)
+            echo(f"{b.n} particles: step {steps[-1]:.3f} ms, matvec {mv:.3f} ms ({steps[-1] / mv:.1f}x)")
+        slow = step_ms(pair, b, OUT, f"matvec-pair-{n}")
+        fast, mv = statistics.median(steps), statistics.median(products)
+        each = [x / y for x, y in zip(steps, products)]
+        rows.append({"particles": b.n, "contacts": contacts, "beam_radius_m": s.laser.radius, "repeats": a.repeats,
+                     "step_ms_slswf": fast, "step_ms_pair_granular": slow, "matvec_ms": mv, "ratio_slswf": fast / mv,
+                     "ratio_min": min(each), "ratio_max": max(each), "ratio_pair_granular": slow / mv,
                      "particle_steps_per_s": b.n / (fast / 1e3), "matvec_contact_steps_per_s": contacts / (mv / 1e3)})
         echo(table(rows[-1:], list(rows[-1])))
-    echo(f"thermal step (all five effects, steady state) against a scipy.sparse conduction matvec on the same contacts")
+    echo("thermal step (all five effects, steady state) against a scipy.sparse conduction matvec on the same contacts "
+         "(medians of the repeats; ratio of the medians, and the lowest and highest of the repeats' own)")
     echo(table(rows, list(rows[0])))
 
 

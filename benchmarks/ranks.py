@@ -4,14 +4,17 @@ the lattice beds of throughput.py (all five thermal effects, frozen bed).
 The step time is LAMMPS' own loop time per step (the callback included; setup, the first of the
 run's SEGMENTS segments and slswf's preparation and analysis left out), from each case's
 log.lammps. Efficiency = t_1 / (2 t_2). On this 2-core machine two ranks take both cores, so other
-load on the machine lowers it: quote one run's figures as one run's.
+load on the machine lowers it, and by much: an MPI rank waiting for the other spins, so a rank
+that shares its core with anything stalls both. The repeats show the spread; quote one run's figures
+as one run's.
 
-    python benchmarks/ranks.py [SIZES ...]   (default 100000)"""
+    python benchmarks/ranks.py [SIZES ...] [--repeats K]   (default 100000, 3 repeats)"""
 from __future__ import annotations
 
 import argparse
 import json
 import shutil
+import statistics
 import subprocess
 import sys
 
@@ -22,27 +25,36 @@ from slswf.engines import mpiexec_path
 from throughput import lattice_case
 
 
-def step_times(s, b, folder) -> dict[int, float]:
-    """{ranks: ms per step} of scene s: prepared and run on one rank in this process, then run
-    again on two from a copy of that folder under mpiexec."""
+def step_times(s, b, folder, repeats: int) -> dict[int, list[float]]:
+    """{ranks: ms per step of each repeat} of scene s: prepared once, then run `repeats` times on
+    one rank in this process and on two from a copy of that folder under mpiexec, interleaved (one
+    rank, two ranks, one rank, ...), so that a change in the machine's load falls on both."""
     one = folder.with_name(folder.name + "-1rank")
-    summ = case.run(s, one, bed=b, prepared=case.prepare(s, bed=b))
-    assert summ["status"] == "ok", summ["error"]
-    shutil.rmtree(folder, ignore_errors=True)
-    shutil.copytree(one, folder)
-    (folder / "summary.json").unlink()
-    proc = subprocess.run([str(mpiexec_path()), "-n", "2", sys.executable, "-m", "slswf.hpc.task", str(folder)],
-                          capture_output=True, text=True)
-    if proc.returncode != 0:
-        raise RuntimeError(proc.stderr[-2000:])
-    got = json.loads((folder / "summary.json").read_text())
-    assert got["status"] == "ok" and got["ranks"] == 2, got
-    return {1: loop_ms_per_step(one), 2: loop_ms_per_step(folder)}
+    prepared = case.prepare(s, bed=b)
+    out: dict[int, list[float]] = {1: [], 2: []}
+    for _ in range(repeats):
+        shutil.rmtree(one, ignore_errors=True)
+        summ = case.run(s, one, bed=b, prepared=prepared)
+        assert summ["status"] == "ok", summ["error"]
+        out[1].append(loop_ms_per_step(one))
+        shutil.rmtree(folder, ignore_errors=True)
+        shutil.copytree(one, folder)
+        (folder / "summary.json").unlink()
+        proc = subprocess.run([str(mpiexec_path()), "-n", "2", sys.executable, "-m", "slswf.hpc.task", str(folder)],
+                              capture_output=True, text=True)
+        if proc.returncode != 0:
+            raise RuntimeError(proc.stderr[-2000:])
+        got = json.loads((folder / "summary.json").read_text())
+        assert got["status"] == "ok" and got["ranks"] == 2, got
+        out[2].append(loop_ms_per_step(folder))
+        echo(f"{b.n} particles: 1 rank {out[1][-1]:.3f} ms, 2 ranks {out[2][-1]:.3f} ms per step")
+    return out
 
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("sizes", nargs="*", type=int, default=[100_000])
+    ap.add_argument("--repeats", type=int, default=3, help="interleaved runs on 1 and 2 ranks; the table gives medians (default 3)")
     a = ap.parse_args(argv)
     if mpiexec_path() is None:
         raise SystemExit("mpiexec of the mpich wheel not found: pip install 'lammps[mpi]'")
@@ -50,11 +62,14 @@ def main(argv=None):
     rows = []
     for n in a.sizes:
         s, b = lattice_case(n, OUT)
-        ms = step_times(lengthened(s, SEGMENTS), b, OUT / f"ranks-{n}")
-        rows.append({"particles": b.n, "step_ms_1_rank": ms[1], "step_ms_2_ranks": ms[2], "speedup": ms[1] / ms[2],
-                     "efficiency": ms[1] / (2 * ms[2])})
+        ms = step_times(lengthened(s, SEGMENTS), b, OUT / f"ranks-{n}", a.repeats)
+        t1, t2 = statistics.median(ms[1]), statistics.median(ms[2])
+        each = [x / (2 * y) for x, y in zip(ms[1], ms[2])]
+        rows.append({"particles": b.n, "repeats": a.repeats, "step_ms_1_rank": t1, "step_ms_2_ranks": t2, "speedup": t1 / t2,
+                     "efficiency": t1 / (2 * t2), "efficiency_min": min(each), "efficiency_max": max(each)})
         echo(table(rows[-1:], list(rows[-1])))
-    echo("thermal step on 1 and 2 MPI ranks (steady state)")
+    echo("thermal step on 1 and 2 MPI ranks (steady state; medians of interleaved repeats, efficiency of the medians and "
+         "the lowest and highest of the repeats' own)")
     echo(table(rows, list(rows[0])))
 
 
