@@ -20,6 +20,7 @@ from scipy.spatial import cKDTree
 from .casefolder import atomic_write, copy_file
 from .core.errors import SceneError
 from .core.geometry import Grid, ray_cast
+from .core.packing import radial_distribution
 from .core.text import fmt
 from .scene import Scene
 
@@ -188,6 +189,18 @@ def statistics(bed: BedData, scene: Scene) -> dict:
     }
 
 
+def radial_distribution_below_surface(xyz: np.ndarray, radius: np.ndarray, surface: float) -> dict[str, list[float]]:
+    """g(r) of the centres below the mean surface (those the packing fraction counts), in the box
+    their centres span (slswf/core/packing.py). Kept in bed.json, not in the statistics that
+    summary.json repeats: it is a curve, not a number."""
+    below = xyz[:, 2] < surface
+    if below.sum() < 2:
+        return {"r_over_diameter": [], "g": []}
+    lo = xyz[below].min(axis=0)
+    hi = np.array([xyz[below, 0].max(), xyz[below, 1].max(), surface])
+    return radial_distribution(xyz[below], radius[below], (lo, hi))
+
+
 class CorruptBed(ValueError):
     """A bed folder whose files cannot be read or do not match their checksum."""
 
@@ -227,6 +240,7 @@ def store(scene: Scene, work: Path, info: dict, cache: Path | None = None) -> Be
     folder = (cache or cache_root()) / bed_key(scene)
     xyz, radius, density, _ = read_data(work / "bed.data")
     info["stats"] = statistics(BedData(xyz=xyz, radius=radius, density=density), scene)
+    info["radial_distribution"] = radial_distribution_below_surface(xyz, radius, info["stats"]["surface_height_m"])
     info["key"] = folder.name
     info["scene_bed"] = scene.bed.model_dump(mode="json")
     info["seed"] = scene.seed

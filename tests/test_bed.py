@@ -160,3 +160,47 @@ def test_an_overlap_left_by_the_deposition_is_found():
 
     xyz = np.array([[0.0, 0.0, 1.0], [1.9, 0.0, 1.0], [4.0, 0.0, 1.0], [6.0, 0.0, 1.0]])
     assert list(overlapping(xyz, np.ones(4))) == [1]  # 0 and 1 overlap by 0.1; 2 and 3 only touch
+
+
+def test_radial_distribution_of_uniform_points_is_one_up_to_the_edges():
+    """No structure, g = 1: the edge correction holds in a slab thinner than the reach (3 d)."""
+    from slswf.core.packing import radial_distribution
+
+    d = 100e-6
+    hi = np.array([20 * d, 20 * d, 2.5 * d])
+    xyz = np.random.default_rng(3).random((3000, 3)) * hi
+    g = np.array(radial_distribution(xyz, np.full(3000, d / 2), (np.zeros(3), hi))["g"], float)
+    assert abs(g.mean() - 1.0) < 0.03 and np.abs(g - 1.0).max() < 0.12, g
+
+
+def test_radial_distribution_of_a_lattice_lies_at_its_neighbour_distances():
+    from slswf.core.packing import BIN, radial_distribution
+
+    d = 100e-6
+    ijk = np.stack(np.meshgrid(np.arange(12), np.arange(12), np.arange(6), indexing="ij"), axis=-1).reshape(-1, 3)
+    xyz = (ijk + 0.5) * d  # simple cubic, touching: neighbours at sqrt(1, 2, 3, 4, 5, 6, 8, 9) d
+    rdf = radial_distribution(xyz, np.full(len(xyz), d / 2), (xyz.min(axis=0), xyz.max(axis=0)))
+    shells = np.sqrt([1, 2, 3, 4, 5, 6, 8, 9])
+    for r, g in zip(rdf["r_over_diameter"], rdf["g"]):
+        assert (g > 0) == bool(np.any(np.abs(shells - r) <= BIN / 2)), (r, g)
+
+
+def test_deposited_and_poured_beds_share_their_radial_distribution():
+    """The deposited bed's g(r) against the pour's, on beds of ~640 particles: within the README's
+    tolerance (RMS difference past the contact bin at most 0.2; two pours of different seeds
+    differ by 0.08, the two packings by 0.11-0.13), while a lattice of the same spheres is far."""
+    from slswf.core.packing import difference
+
+    def bed(packing):
+        return build(make_scene(bed=small_bed_fields(thickness=0.4e-3, length=1.2e-3, width=1.2e-3, packing=packing),
+                                laser={"path": [[0.1e-3, 0.3e-3], [0.5e-3, 0.3e-3]]}))
+
+    p, d = bed("poured"), bed("deposited")
+    gp, gd = p.info["radial_distribution"], d.info["radial_distribution"]  # recorded in bed.json
+    assert gp["r_over_diameter"][0] == 1.0 and gp["r_over_diameter"][-1] == 3.0
+    assert difference(gp, gd) < 0.2
+    r = float(p.radius[0])
+    ijk = np.stack(np.meshgrid(np.arange(12), np.arange(12), np.arange(4), indexing="ij"), axis=-1).reshape(-1, 3)
+    lattice = (ijk + 0.5) * 2 * r
+    gl = bed_mod.radial_distribution_below_surface(lattice, np.full(len(lattice), r), float(lattice[:, 2].max()) + r)
+    assert difference(gp, gl) > 0.5
