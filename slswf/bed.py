@@ -26,6 +26,7 @@ from .scene import Scene
 
 BED_FILES = ("bed.data", "bed.json", "in.bed.lammps", "log.bed.lammps")  # a bed folder's files, copied into its cases
 BED_ALGORITHM = 3  # bump when the pouring recipe changes: invalidates cached beds
+DEPOSITION_ALGORITHM = 2  # bump when the deposition changes: invalidates cached deposited beds only
 
 
 @dataclass
@@ -68,6 +69,8 @@ def bed_key(scene: Scene) -> str:
         "r_min": b.r_min, "r_max": b.r_max, "sigma": b.radius_sigma,
         "density": scene.material.density, "seed": scene.seed, "packing": b.packing,
     }
+    if b.packing == "deposited":
+        spec["deposition"] = DEPOSITION_ALGORITHM
     return hashlib.sha256(json.dumps(spec, sort_keys=True).encode()).hexdigest()[:16]
 
 

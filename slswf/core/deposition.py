@@ -16,7 +16,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 EPS = 1e-12  # of the angle along a path: an event must lie beyond the start
-MAX_MOVES = 200  # falls and rolls of one sphere before it is left where it is (never reached in the tests)
+MAX_MOVES = 200  # falls and rolls of one sphere; one that has not come to rest by then is dropped again
 TOL = 1e-9  # of a component of a direction or of a contact force: how far below zero still counts as zero
 
 # The moves work on 3-vectors as tuples of floats: numpy's per-call overhead on arrays of three was
@@ -189,11 +189,14 @@ class _Deposit:
         mx, my = (-1.0, -0.0, -0.0), (-0.0, -1.0, -0.0)  # -ex, -ey (numpy's signs of zero)
         return [("x0", ex, r), ("x1", mx, r - self.L), ("y0", ey, r), ("y1", my, r - self.W)]
 
-    def drop(self, i: int, r: float, x: float, y: float) -> None:
+    def drop(self, i: int, r: float, x: float, y: float) -> bool:
+        """Drop sphere i at (x, y) and place it where its moves end; False if they had not ended after
+        MAX_MOVES (it is placed where it got to, and the caller drops it again)."""
         self.walls = self._walls(r)
         p: Vec = (x, y, self.top + 2.0 * r)
         contacts: list = []
         left: tuple = ()  # spheres it just left: moving down away from them, it cannot meet them again
+        done = False
         for _ in range(MAX_MOVES):
             if not contacts:
                 p, contacts, done = self._fall(p, r, left)
@@ -206,6 +209,7 @@ class _Deposit:
         self.cols.add(i, p, r)
         self.placed += 1
         self.top = max(self.top, p[2] + r)
+        return done
 
     def _fall(self, p: Vec, r: float, left: tuple):
         """Straight down to the first sphere below or the plate."""
@@ -323,7 +327,11 @@ class _Deposit:
         down = [o for o in options if o[0] < -TOL]
         if not down:
             return None, None
-        _, chosen, path = min(down, key=lambda o: o[0])
+        steepest = min(o[0] for o in down)
+        # the steepest; of moves as steep, the one on the most contacts: a roll on a sphere along a wall
+        # it touches is the roll on the sphere and the wall, and taken on the sphere alone, round-off can
+        # make the wall a plane it heads through, so that it stops there and starts again for ever
+        _, chosen, path = max((o for o in down if o[0] <= steepest + 1e-12), key=lambda o: len(o[1]))
         return chosen, path
 
     def _roll(self, p: Vec, r: float, contacts: list):
@@ -409,16 +417,18 @@ def overlapping(xyz: np.ndarray, radii: np.ndarray, tol: float = 1e-6) -> np.nda
 
 
 def deposit(radii: np.ndarray, length: float, width: float, rng: np.random.Generator,
-            base: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
+            base: tuple[np.ndarray, np.ndarray] | None = None, report: dict | None = None) -> np.ndarray:
     """Centres of the spheres `radii`, dropped in this order at random points of the bed (onto the
     spheres `base` = (centres, radii) where given: a layer spread over the one before; those stay).
 
     Frictionless rolling makes a denser packing than the frictional LAMMPS pour (measured on the
     Table 1 bed after the settle: solid fraction 0.534 against 0.498, mean coordination 4.7
     against 3.75); stopping rolls at a friction angle came closer (0.493) but left packings that
-    LAMMPS took as long to settle as a pour (measured before the pour had twisting friction). A sphere whose moves went wrong in round-off and
-    left it overlapping another is dropped again on top (checked; an overlap would explode in
-    the settle)."""
+    LAMMPS took as long to settle as a pour (measured before the pour had twisting friction). A
+    sphere whose moves went wrong in round-off and left it overlapping another, or that had not
+    come to rest after MAX_MOVES moves, is dropped again at a new point (an overlap would explode
+    in the settle; a sphere left mid-roll rolls on in it). `report`, where given, receives how
+    many were: {"redropped_overlapping", "redropped_unfinished"}."""
     radii = np.asarray(radii, float)
     b_xyz, b_r = (np.zeros((0, 3)), np.zeros(0)) if base is None else (np.asarray(base[0], float), np.asarray(base[1], float))
     nb = len(b_r)
@@ -430,15 +440,22 @@ def deposit(radii: np.ndarray, length: float, width: float, rng: np.random.Gener
         dep.cols.add(j, p, float(b_r[j]))
         dep.cols.set_centre(j, b_xyz[j], float(b_r[j]))  # its own centre (the columns only need the clipped one)
         dep.top = max(dep.top, float(p[2] + b_r[j]))
-    for i, r in enumerate(radii):
-        dep.drop(nb + i, float(r), rng.uniform(r, length - r), rng.uniform(r, width - r))
+    unfinished = [nb + i for i, r in enumerate(radii) if not dep.drop(nb + i, float(r), rng.uniform(r, length - r), rng.uniform(r, width - r))]
+    counts = {"redropped_overlapping": 0, "redropped_unfinished": 0}
     for _ in range(5):
         bad = overlapping(dep.cols.xyz, every)
         bad = bad[bad >= nb]  # the base's own overlaps are its contacts
-        if not len(bad):
+        counts["redropped_overlapping"] += len(bad)
+        counts["redropped_unfinished"] += len(unfinished)
+        again = sorted({*map(int, bad), *unfinished})
+        if not again:
+            if report is not None:
+                report.update(counts)
             return dep.cols.xyz[nb:].copy()
-        for i in bad:
-            dep.cols.remove(int(i))
+        unfinished = []
+        for i in again:
+            dep.cols.remove(i)
             r = float(every[i])
-            dep.drop(int(i), r, rng.uniform(r, length - r), rng.uniform(r, width - r))
-    raise RuntimeError(f"the deposition left {len(bad)} overlapping spheres after 5 tries: use bed.packing = \"poured\"")
+            if not dep.drop(i, r, rng.uniform(r, length - r), rng.uniform(r, width - r)):
+                unfinished.append(i)
+    raise RuntimeError(f"the deposition left {len(again)} spheres overlapping or not at rest after 5 tries: use bed.packing = \"poured\"")

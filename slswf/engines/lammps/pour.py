@@ -93,10 +93,11 @@ def pour(scene: Scene, work: Path, progress: bool) -> dict:
     rng = np.random.default_rng(scene.seed)
     radii = bed_mod.sample_radii(scene, rng)
     params = pour_parameters(scene, radii)
+    placing: dict = {}  # the deposition's re-drops (deposited beds)
     if scene.bed.packing == "deposited":
         # dropped and rolled into place (slswf/core/deposition.py): LAMMPS only settles a packing
         # already dense and at rest, over a few contact times instead of the fall of a loose lattice
-        xyz0 = deposit(radii, scene.bed.length, scene.bed.width, rng)
+        xyz0 = deposit(radii, scene.bed.length, scene.bed.width, rng, report=placing)
         height = float((xyz0[:, 2] + radii).max() + 4 * radii.max())
         chunk = max(1, int(round(5 * params["contact_time"] / params["timestep"])))
         t_min = 10 * params["contact_time"]
@@ -146,5 +147,5 @@ def pour(scene: Scene, work: Path, progress: bool) -> dict:
     bed_mod.write_data(work / "bed.data", xyz, radius, scene.material.density,
                        bed_mod.data_box(scene.bed.length, scene.bed.width, xyz, radius))
     t_end = time.perf_counter()
-    return {"pour": params, "settled": settled, "settle_time_s": t, "v_rest_m_s": v_rest, "packing": scene.bed.packing,
+    return {"pour": params, **({"deposition": placing} if placing else {}), "settled": settled, "settle_time_s": t, "v_rest_m_s": v_rest, "packing": scene.bed.packing,
             "generation_wall_s": {"placement": t_placed - t_start, "settle": t_end - t_placed, "total": t_end - t_start}}

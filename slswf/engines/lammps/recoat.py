@@ -41,7 +41,7 @@ from .mpi import new_lammps, working_directory
 from .pour import pour_parameters
 
 SPREAD_EXCESS = 1.0  # powder brought in, over what fills the previous surface up to the blade's edge at 0.58 solid fraction
-SPREAD_ALGORITHM = 6  # bump when the recipe changes: invalidates cached spreads
+SPREAD_ALGORITHM = 7  # bump when the recipe changes: invalidates cached spreads
 MAX_SETTLE = 5e-2  # s of settling after the blade has passed, at most (its last largest speed is recorded): the layer the
 # blade leaves creeps on for tens of ms (the two-layer example's came to rest 29 ms after the blade)
 CHAMBER_CLEARANCE = 0.5  # of the largest radius: the chamber wall's top below the blade's edge (the blade's clearance
@@ -159,7 +159,8 @@ def _spread(scene: Scene, previous: bed_mod.BedData, xyz: np.ndarray, held: np.n
     surface_before = mean_surface(scene, xyz, r_old)
     fill = z_blade - surface_before  # from the previous layer's mean surface to the blade's edge
     r_new = bed_mod.sample_radii(scene, rng, thickness=SPREAD_EXCESS * fill)
-    new = deposit(r_new, b.length, b.width, rng, base=(xyz, r_old))
+    placing: dict = {}
+    new = deposit(r_new, b.length, b.width, rng, base=(xyz, r_old), report=placing)
     t_placed = time.perf_counter()
     radii = np.r_[r_old, r_new]
     allxyz = np.r_[xyz, new]
@@ -244,4 +245,5 @@ def _spread(scene: Scene, previous: bed_mod.BedData, xyz: np.ndarray, held: np.n
                        "max_displacement_below_m": float(moved.max()) if len(moved) else 0.0,
                        "blade_time_s": blade_steps * dt, "settle_time_s": settle_steps * dt, "settled": settled,
                        "settle_v_max_m_s": v_max, "settle_v_rest_m_s": v_rest},
+            "deposition": placing,
             "generation_wall_s": {"placement": t_placed - t_start, "settle": t_end - t_placed, "total": t_end - t_start}}
