@@ -117,16 +117,63 @@ class MeltRecord:
         return Frame(self.step, self.time, temperature, xyz)
 
 
+def _dump_at_once(path: Path, need: tuple[str, ...]) -> list[tuple[int, dict[str, np.ndarray]]]:
+    """(step, {column: values sorted by atom id}) per frame of a LAMMPS text dump whose frames hold
+    the same columns, every atom line of every frame parsed in one pandas call: the melt record's
+    frames are small and many, and a call per frame (_dump_blocks) was most of its reading. The same
+    checks as _dump_blocks."""
+    lines = Path(path).read_text().splitlines()
+    frames: list[tuple[int, int, int]] = []  # (step, first atom line, atoms)
+    columns: list[str] | None = None
+    i = 0
+    while i < len(lines):
+        if not lines[i].startswith("ITEM: TIMESTEP"):
+            raise ValueError(f"{path}: not a LAMMPS text dump (expected 'ITEM: TIMESTEP', read {lines[i].strip()[:40]!r})")
+        try:
+            step, n, cols = int(lines[i + 1]), int(lines[i + 3]), lines[i + 8].split()[2:]
+        except (IndexError, ValueError):
+            raise ValueError(f"{path}: the frame header at line {i + 1} is cut short (a truncated file?)") from None
+        if columns is None:
+            columns = cols
+            missing = [c for c in need if c not in columns]
+            if missing:
+                raise ValueError(f"{path}: frame at step {step} has no column {missing[0]!r} (columns: {' '.join(columns)})")
+        elif cols != columns:
+            raise ValueError(f"{path}: frame at step {step} has columns {' '.join(cols)}, the first frame {' '.join(columns)}")
+        if i + 9 + n > len(lines):
+            raise ValueError(f"{path}: frame at step {step} is cut short (a truncated file?)")
+        frames.append((step, i + 9, n))
+        i += 9 + n
+    total = sum(n for _, _, n in frames)
+    if not total:
+        return [(step, {c: np.zeros(0) for c in need}) for step, _, _ in frames]
+    text = "\n".join(ln for _, start, n in frames for ln in lines[start:start + n])
+    try:
+        data = pd.read_csv(StringIO(text), sep=r"\s+", header=None, names=columns, engine="c")
+        values = {c: data[c].to_numpy(float) for c in need}
+    except (ValueError, pd.errors.ParserError):
+        raise ValueError(f"{path}: an atom line holds what is not a number (a truncated or edited file?)") from None
+    if len(data) != total or any(np.isnan(v).any() for v in values.values()):
+        raise ValueError(f"{path}: {len(data)} atom lines of {total} or missing values (a truncated file?)")
+    out, at = [], 0
+    for step, _, n in frames:
+        block = {c: v[at:at + n] for c, v in values.items()}
+        order = np.argsort(block["id"], kind="stable") if "id" in block else slice(None)
+        out.append((step, {c: v[order] for c, v in block.items()}))
+        at += n
+    return out
+
+
 def read_melt_record(path: Path, dt: float, n: int) -> list[MeltRecord]:
     """The melt record (melt.lammpstrj: at every output the particles at or above the record
     threshold) of a bed of `n` particles."""
     records = []
-    for step, d in _dump_blocks(path, ("id", "x", "y", "z", "temperature")):
-        rows = d["id"].to_numpy(np.int64) - 1
+    for step, d in _dump_at_once(path, ("id", "x", "y", "z", "temperature")):
+        rows = d["id"].astype(np.int64) - 1
         bad = rows[(rows < 0) | (rows >= n)]
         if len(bad):
             raise ValueError(f"{path}: frame at step {step} names particle {int(bad[0]) + 1}, not one of the bed's 1..{n}")
-        records.append(MeltRecord(step, step * dt, rows, d["temperature"].to_numpy(float), d[["x", "y", "z"]].to_numpy(float)))
+        records.append(MeltRecord(step, step * dt, rows, d["temperature"], np.column_stack([d["x"], d["y"], d["z"]])))
     return records
 
 

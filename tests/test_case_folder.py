@@ -116,6 +116,26 @@ def test_dump_reader_refuses_what_is_not_a_whole_dump(tmp_path):
         read_melt_record(tmp_path / "ok", 1e-5, 1)
 
 
+def test_melt_record_reader_refuses_what_is_not_a_whole_record(tmp_path):
+    """The melt record is read in one pass (all frames' atom lines parsed at once): the same
+    refusals as the dump reader, and frames of any size, empty ones too, each sorted by id."""
+    head = "ITEM: TIMESTEP\n{step}\nITEM: NUMBER OF ATOMS\n{n}\nITEM: BOX BOUNDS ff ff ff\n0 1\n0 1\n0 1\nITEM: ATOMS id x y z temperature\n"
+    frames = [(0, []), (5, ["3 0.3 0.3 0.3 470", "1 0.1 0.1 0.1 460"]), (10, ["2 0.2 0.2 0.2 455"])]
+    text = "".join(head.format(step=st, n=len(rows)) + "".join(r + "\n" for r in rows) for st, rows in frames)
+    (tmp_path / "ok").write_text(text)
+    recs = read_melt_record(tmp_path / "ok", 1e-5, 3)
+    assert [r.step for r in recs] == [0, 5, 10] and [r.rows.tolist() for r in recs] == [[], [0, 2], [1]]
+    assert recs[1].temperature.tolist() == [460.0, 470.0] and recs[1].xyz[1].tolist() == [0.3, 0.3, 0.3]
+    for name, body, match in [("cut", text[: text.rindex("\n2 0.2") + 1], "cut short"),
+                              ("short", text.replace("1 0.1 0.1 0.1 460", "1 0.1 0.1"), "missing values"),
+                              ("word", text.replace("1 0.1 0.1 0.1 460", "1 0.1 0.1 0.1 hot"), "not a number"),
+                              ("junk", "hello\n", "not a LAMMPS text dump"),
+                              ("no_t", text.replace(" temperature", ""), "has no column 'temperature'")]:
+        (tmp_path / name).write_text(body)
+        with pytest.raises(ValueError, match=match):
+            read_melt_record(tmp_path / name, 1e-5, 3)
+
+
 def _small(**output):
     return make_scene(bed={"length": 1.0e-3, "width": 0.6e-3, "thickness": 0.2e-3},
                       laser={"path": [[0.8e-3, 0.3e-3], [0.2e-3, 0.3e-3]], "radius": 100e-6},
