@@ -113,6 +113,31 @@ def test_pour_contacts_stop_a_sphere_spinning_on_its_contact(tmp_path):
 
 # --- deposited beds (bed.packing = "deposited") ----------------------------------------------------
 
+def unheld(xyz: np.ndarray, r: np.ndarray, length: float, width: float) -> list[int]:
+    """Spheres not held where the deposition left them: off the plate and with gravity outside the
+    cone of the contact normals of what was there before them (spheres placed earlier, which have
+    lower indices, and side walls), by a non-negative least-squares fit of the weight."""
+    from scipy.optimize import nnls
+    from scipy.spatial import cKDTree
+
+    tol = 1e-6 * r.min()
+    pairs = cKDTree(xyz).query_pairs(2 * r.max() * (1 + 1e-6), output_type="ndarray")
+    gap = np.linalg.norm(xyz[pairs[:, 0]] - xyz[pairs[:, 1]], axis=1) - r[pairs[:, 0]] - r[pairs[:, 1]]
+    earlier: dict[int, list[int]] = {}
+    for a, b in pairs[np.abs(gap) <= tol]:
+        earlier.setdefault(int(max(a, b)), []).append(int(min(a, b)))
+    out = []
+    for i, (p, ri) in enumerate(zip(xyz, r)):
+        if p[2] - ri <= tol:
+            continue
+        normals = [(p - xyz[j]) / np.linalg.norm(p - xyz[j]) for j in earlier.get(i, [])]
+        normals += [np.array(n, float) for on, n in ((p[0] - ri <= tol, (1, 0, 0)), (length - ri - p[0] <= tol, (-1, 0, 0)),
+                                                      (p[1] - ri <= tol, (0, 1, 0)), (width - ri - p[1] <= tol, (0, -1, 0))) if on]
+        if not normals or nnls(np.array(normals).T, np.array([0.0, 0.0, 1.0]))[1] > 1e-6:
+            out.append(i)
+    return out
+
+
 def _supports(xyz: np.ndarray, r: np.ndarray, i: int, tol: float) -> int:
     d = np.linalg.norm(xyz - xyz[i], axis=1) - (r + r[i])
     return int(np.sum((np.abs(d) <= tol) & (np.arange(len(r)) != i) & (xyz[:, 2] < xyz[i, 2])))
@@ -138,6 +163,7 @@ def test_deposition_touches_without_overlap_and_leaves_every_sphere_held(poly):
         ((np.abs(xyz[:, 1] - r) <= tol) | (np.abs(W - r - xyz[:, 1]) <= tol)).astype(int)
     held = [k for k in range(n) if on_plate[k] or _supports(xyz, r, k, tol) + walls[k] >= 2]
     assert len(held) >= 0.99 * n  # on the plate, or on at least two supports (spheres below, walls)
+    assert unheld(xyz, r, L, W) == []  # each held by what was there before it: gravity in its supports' cone
 
 
 def test_deposited_bed_settles_in_lammps_like_a_poured_one(poured):
@@ -236,5 +262,6 @@ def test_deposition_brings_every_sphere_to_rest():
     rng = np.random.default_rng(s.seed)
     radii = bed_mod.sample_radii(s, rng)
     report: dict = {}
-    deposit(radii, s.bed.length, s.bed.width, rng, report=report)
+    xyz = deposit(radii, s.bed.length, s.bed.width, rng, report=report)
     assert report == {"redropped_overlapping": 0, "redropped_unfinished": 0}
+    assert unheld(xyz, radii, s.bed.length, s.bed.width) == []  # (the 2 left mid-roll before were not held)
