@@ -33,6 +33,19 @@ def test_an_early_stop_says_where_it_ended():
     assert out.getvalue().splitlines()[-1].startswith("pouring bed:  37% ")
 
 
+def test_a_limit_is_not_a_length():
+    """A settle that stops at rest, far short of its time limit: how far it got and the limit, no
+    share done and no time left (which would count down to the limit)."""
+    out = io.StringIO()
+    p = LineProgress(0.5, "settling deposited bed", "s simulated", file=out, cap=True)
+    p.set_postfix_str("fastest particle 1.9e-05 m/s")
+    p.update(0.0178)
+    p.close()
+    (line,) = out.getvalue().splitlines()
+    assert line.startswith("settling deposited bed: 0.0178 s simulated (at most 0.5), ") and line.endswith("fastest particle 1.9e-05 m/s")
+    assert "%" not in line and "left" not in line
+
+
 def test_items_get_a_line_each():
     out = io.StringIO()
     p = LineProgress(3, "sweep", "case", file=out)

@@ -13,8 +13,9 @@ from tqdm import tqdm
 class LineProgress:
     """The part of tqdm's interface slswf uses, written as whole lines."""
 
-    def __init__(self, total: float, desc: str, unit: str, initial: float = 0.0, file: IO[str] | None = None, every: float = 0.1):
-        self.total, self.desc, self.unit = float(total), desc, unit
+    def __init__(self, total: float, desc: str, unit: str, initial: float = 0.0, file: IO[str] | None = None, every: float = 0.1,
+                 cap: bool = False):
+        self.total, self.desc, self.unit, self.cap = float(total), desc, unit, cap
         self.n = self.n0 = float(initial)  # n0: done before this process (a resumed run): not in the rate
         self.file = file or sys.stderr
         self.start = time.monotonic()
@@ -40,12 +41,16 @@ class LineProgress:
         done = min(self.n / self.total, 1.0) if self.total else 1.0
         here = self.n - self.n0
         left = elapsed * (self.total - self.n) / here if here > 0 else float("nan")
-        n = f"{self.n:.4g}/{self.total:.4g} {self.unit}"
-        self.file.write(f"{self.desc}: {100 * done:3.0f}% {n}, {elapsed:.1f} s elapsed, {left:.1f} s left{' ' + self.postfix if self.postfix else ''}\n")
+        post = f" {self.postfix}" if self.postfix else ""
+        if self.cap:  # the total is a limit, not the length of the work: no share done, no time left
+            self.file.write(f"{self.desc}: {self.n:.4g} {self.unit} (at most {self.total:.4g}), {elapsed:.1f} s elapsed{post}\n")
+        else:
+            n = f"{self.n:.4g}/{self.total:.4g} {self.unit}"
+            self.file.write(f"{self.desc}: {100 * done:3.0f}% {n}, {elapsed:.1f} s elapsed, {left:.1f} s left{post}\n")
         self.file.flush()
 
     def close(self) -> None:
-        if self.n < self.total:  # stopped early (a pour that settled): say where it ended
+        if self.n < self.total:  # stopped early (a bed that came to rest): say where it ended
             self._line()
 
 
@@ -56,11 +61,16 @@ class Silent:
     def close(self) -> None: ...
 
 
-def bar(total: float, desc: str, unit: str, enabled: bool = True, initial: float = 0.0, bar_format: str | None = None):
-    """A progress bar on a terminal, progress lines elsewhere, nothing when not enabled."""
+def bar(total: float, desc: str, unit: str, enabled: bool = True, initial: float = 0.0, bar_format: str | None = None,
+        cap: bool = False):
+    """A progress bar on a terminal, progress lines elsewhere, nothing when not enabled. With `cap`,
+    `total` is a limit the work may stop well short of (a settle that ends at rest): no bar, share
+    or time left are shown, only how far it got, the limit and the time it has taken."""
     if not enabled:
         return Silent()
     if sys.stderr.isatty():
+        if cap:
+            bar_format = "{desc}: {n:.3f} " + unit + f" (at most {total:.3f}), " + "{elapsed} elapsed{postfix}"  # tqdm puts ", " before a postfix
         kw = {"bar_format": bar_format} if bar_format else {}
         return tqdm(total=total, desc=desc, unit=unit, initial=initial, **kw)
-    return LineProgress(total, desc, unit, initial=initial)
+    return LineProgress(total, desc, unit, initial=initial, cap=cap)

@@ -118,8 +118,9 @@ def pour(scene: Scene, work: Path, progress: bool) -> dict:
         lmp = new_lammps(log="log.bed.lammps")
         try:
             lmp.commands_string(deck)
-            bar = progress_bar(t_max, "pouring bed", "s", enabled=progress,
-                               bar_format="{l_bar}{bar}| {n:.3f}/{total:.3f} s sim {postfix}")
+            # it ends at rest, long before t_max as a rule: a limit, not a length (no time left to show)
+            what = "settling deposited bed" if scene.bed.packing == "deposited" else "pouring bed"
+            bar = progress_bar(t_max, what, "s simulated", enabled=progress, cap=True)
             while t < t_max:
                 lmp.command(f"run {chunk}" + (" pre no post no" if t > 0 else ""))
                 t += chunk * params["timestep"]
@@ -128,8 +129,8 @@ def pour(scene: Scene, work: Path, progress: bool) -> dict:
                 vmax = float(speed.max())
                 if os.environ.get("SLSWF_DEBUG_POUR"):
                     print(t, vmax, float(np.percentile(speed, 99)), float(np.sqrt((speed**2).mean())))
+                bar.set_postfix_str(f"fastest particle {vmax:.2e} m/s, at rest below {v_rest:.2e} m/s")
                 bar.update(chunk * params["timestep"])
-                bar.set_postfix(vmax=f"{vmax:.2e} m/s")
                 if t > t_min and vmax < v_rest:
                     settled = True
                     break
