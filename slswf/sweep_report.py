@@ -110,10 +110,13 @@ def draw_process_window(ok: pd.DataFrame):
     bad = (ok["degraded_particles"].fillna(0).to_numpy(float) > 0)
     if bad.any():
         ax.scatter(e[bad], np.nan_to_num(ov[bad]), s=140, facecolors="none", edgecolors="red", lw=1.2, label="degrades (above T_deg)")
+    middle = 0.5 * (np.nanmin(e) + np.nanmax(e)) if len(e) else 0.0
     for k, ((_, r), x, y) in enumerate(zip(ok.iterrows(), e, np.nan_to_num(ov))):
         h = r.get("laser.hatch_spacing")
         text = f"{r['power_W']:g} W, {r['speed_m_s']:g} m/s" + (f", h {h * 1e6:.0f} um" if h is not None and h == h else "")
-        ax.annotate(text, (x, y), textcoords="offset points", xytext=(4, 4 + 9 * (k % 3)), fontsize=6)  # staggered: points share y = 0
+        left = x > middle  # labels of the right half run leftwards: the last point's would leave the figure
+        ax.annotate(text, (x, y), textcoords="offset points", xytext=(-4 if left else 4, 4 + 9 * (k % 3)),  # staggered: points share y = 0
+                    ha="right" if left else "left", fontsize=6)
     if "interlayer_bonded_min" in ok:  # builds: where some layer did not bond to the one below
         loose = ok["interlayer_bonded_min"].fillna(0).to_numpy(float) == 0
         if loose.any():

@@ -229,6 +229,10 @@ def test_a_hatch_spacing_sweep_maps_the_process_window(tmp_path):
     assert t["track_overlap_fraction"].iloc[0] > t["track_overlap_fraction"].iloc[1] == 0.0
     assert (tmp_path / "sw" / "figures" / "track_overlap_vs_energy_density.png").is_file()
     assert sw.plot.track_overlap_vs_energy_density().axes
+    from .test_sweep import labels_inside_and_apart
+    from slswf.sweep_report import draw_process_window
+
+    labels_inside_and_apart(draw_process_window(t), "track_overlap_vs_energy_density.png")  # its labels too
 
 
 def test_lines_on_the_bed_edges_get_their_width_from_the_inner_side(tmp_path):

@@ -57,7 +57,8 @@ def labels_inside_and_apart(fig, name: str) -> None:
     texts = [t for ax in fig.axes for t in [ax.title, ax.xaxis.label, ax.yaxis.label, *_drawn_tick_labels(ax)]
              if t.get_visible() and t.get_text()]
     boxes = [t.get_window_extent(renderer) for t in texts]
-    for t, b in zip(texts, boxes):
+    notes = [t for ax in fig.axes for t in ax.texts if t.get_visible() and t.get_text()]  # annotations: inside, may overlap
+    for t, b in zip(texts + notes, boxes + [t.get_window_extent(renderer) for t in notes]):
         assert b.x0 >= -1 and b.y0 >= -1 and b.x1 <= w + 1 and b.y1 <= h + 1, (name, t.get_text(), b, w, h)
     for k, a in enumerate(boxes):
         for t, b in zip(texts[k + 1:], boxes[k + 1:]):
