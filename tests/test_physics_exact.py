@@ -222,3 +222,30 @@ def test_relative_density_of_a_lattice_is_its_solid_fraction():
     frac, used = voronoi_solid_fraction(g, r, inner)
     assert frac == pytest.approx(math.pi / 6, rel=1e-9) and used == inner.sum() > 100
     assert voronoi_solid_fraction(g, r, np.zeros(len(g), bool)) == (None, 0)
+
+
+def test_relative_density_sums_the_same_cells_as_their_convex_hulls():
+    """The cells' volumes from their faces (pyramids on each face) against each closed cell's convex
+    hull, on a random loose packing of 400 points in a box."""
+    from scipy.spatial import ConvexHull, Voronoi
+
+    from slswf.core.geometry import voronoi_solid_fraction
+
+    rng = np.random.default_rng(5)
+    g = rng.random((400, 3)) * np.array([1e-3, 1e-3, 0.6e-3])
+    r = np.full(len(g), 5e-5)  # (reach 4 r = 0.2 mm: the cells of points ~0.11 mm apart close within it)
+    which = np.all((g > 2e-4) & (g < np.array([8e-4, 8e-4, 4e-4])), axis=1)
+    frac, used = voronoi_solid_fraction(g, r, which)
+    top, reach = float((g[:, 2] + r).max()), 4 * float(r.max())
+    lo, hi = g[which].min(axis=0) - reach, g[which].max(axis=0) + reach
+    near = np.flatnonzero(np.all((g >= lo) & (g <= hi), axis=1))  # the centres it tessellates
+    vor = Voronoi(g[near])
+    cells, n = 0.0, 0
+    for k, i in enumerate(near):
+        region = vor.regions[vor.point_region[k]]
+        v = vor.vertices[region] if which[i] and region and -1 not in region else None
+        if v is None or v[:, 2].max() > top or v[:, 2].min() < 0 or np.linalg.norm(v - g[i], axis=1).max() > reach:
+            continue
+        cells += ConvexHull(v).volume
+        n += 1
+    assert used == n > 5 and frac == pytest.approx(n * 4.0 / 3.0 * math.pi * 5e-5 ** 3 / cells, rel=1e-12)

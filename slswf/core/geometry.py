@@ -5,7 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.spatial import ConvexHull, QhullError, Voronoi, cKDTree
+from scipy.spatial import QhullError, Voronoi, cKDTree
 
 
 @dataclass(frozen=True)
@@ -210,7 +210,12 @@ def voronoi_solid_fraction(xyz: np.ndarray, r: np.ndarray, which: np.ndarray) ->
     """Solid fraction of the region the spheres `which` (a mask) fill, by Voronoi tessellation of
     their centres among all the spheres near them: sum of their volumes over the sum of their cells'
     volumes, over the spheres whose cell is closed (at the free surface or a wall a cell is open or
-    reaches out into the empty space: those are left out). (fraction or None, spheres used)."""
+    reaches out into the empty space: those are left out). (fraction or None, spheres used).
+
+    A cell's volume is the sum over its faces of face area x distance to the face / 3 (a pyramid
+    each, the centre its apex), every face's area from its vertices in angular order about their
+    mean: all the cells in a few array passes, where a convex hull per cell took most of a case's
+    analysis."""
     idx = np.flatnonzero(which)
     if len(idx) == 0:
         return None, 0
@@ -223,22 +228,53 @@ def voronoi_solid_fraction(xyz: np.ndarray, r: np.ndarray, which: np.ndarray) ->
         vor = Voronoi(xyz[near])
     except QhullError:
         return None, 0
-    pos = {int(p): k for k, p in enumerate(near)}
-    solid = cells = 0.0
-    used = 0
+    local = np.searchsorted(near, idx)  # near is sorted and holds idx
     top = float((xyz[:, 2] + r).max())
-    for i in idx:
-        region = vor.regions[vor.point_region[pos[int(i)]]]
+    keep = np.zeros(len(near), bool)
+    for i, k in zip(idx, local):
+        region = vor.regions[vor.point_region[k]]
         if not region or -1 in region:
             continue
         v = vor.vertices[region]
         # a cell reaching past the bed's top or below the plate, or far from its sphere, borders empty space
         if v[:, 2].max() > top or v[:, 2].min() < 0 or np.linalg.norm(v - xyz[i], axis=1).max() > reach:
             continue
-        try:
-            cells += ConvexHull(v).volume
-        except QhullError:
-            continue
-        solid += 4.0 / 3.0 * np.pi * float(r[i]) ** 3
-        used += 1
-    return (solid / cells if cells > 0 else None), used
+        keep[k] = True
+    if not keep.any():
+        return None, 0
+    rp = vor.ridge_points  # the faces: the two centres each separates, and its vertices
+    sel = np.flatnonzero(keep[rp[:, 0]] | keep[rp[:, 1]])
+    rv = [vor.ridge_vertices[f] for f in sel]
+    sizes = np.fromiter((len(x) for x in rv), int, len(rv))
+    flat = np.fromiter((v for x in rv for v in x), int, int(sizes.sum()))
+    ridge = np.repeat(np.arange(len(sel)), sizes)
+    P = vor.vertices[flat]
+    pts = vor.points
+    a, b = rp[sel, 0], rp[sel, 1]
+    n = pts[b] - pts[a]
+    dist = np.linalg.norm(n, axis=1)
+    n /= dist[:, None]
+    c = np.zeros((len(sel), 3))
+    np.add.at(c, ridge, P)
+    c /= sizes[:, None]
+    d = P - c[ridge]
+    first = np.r_[0, np.cumsum(sizes)[:-1]]
+    u = d[first]
+    u /= np.linalg.norm(u, axis=1)[:, None]
+    w = np.cross(n, u)
+    ang = np.arctan2(np.einsum("ij,ij->i", d, w[ridge]), np.einsum("ij,ij->i", d, u[ridge]))  # about the face's mean, in its plane
+    order = np.lexsort((ang, ridge))
+    d = d[order]
+    nxt = np.arange(len(d)) + 1
+    last = np.cumsum(sizes) - 1
+    nxt[last] = first
+    cr = np.einsum("ij,ij->i", np.cross(d, d[nxt]), n[ridge])  # twice each triangle's area, fanned from the mean
+    area = 0.5 * np.abs(np.bincount(ridge, weights=cr, minlength=len(sel)))
+    pyr = area * dist / 6.0  # (1/3) * area * (dist / 2)
+    cells = np.zeros(len(near))
+    np.add.at(cells, a, pyr)
+    np.add.at(cells, b, pyr)
+    used = np.flatnonzero(keep)
+    solid = float(np.sum(4.0 / 3.0 * np.pi * r[near[used]] ** 3))
+    vol = float(cells[used].sum())
+    return (solid / vol if vol > 0 else None), len(used)
