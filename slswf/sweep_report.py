@@ -1,6 +1,7 @@
 """Figures that compare the cases of a sweep at a glance (seed paper Figs. 10, 12, 13)."""
 from __future__ import annotations
 
+from concurrent.futures import Executor
 from pathlib import Path
 
 import numpy as np
@@ -26,20 +27,52 @@ def _label(r) -> str:
 DPI = {"fused_regions.png": 110}
 
 
-def figures(out: Path, table: pd.DataFrame) -> list[Path]:
-    """Draw the sweep's figures and save them in out/figures."""
-    figdir = out / "figures"
-    figdir.mkdir(exist_ok=True)
-    return [save(fig, figdir / name, dpi=DPI.get(name, 130)) for name, fig in draw(out, table).items()]
+ALONE = "fused_regions.png"  # a panel per case: about what the sweep's other figures cost together
 
 
-def draw(out: Path, table: pd.DataFrame) -> dict:
+def figures(out: Path, table: pd.DataFrame, pool: Executor | None = None) -> list[Path]:
+    """Draw the sweep's figures and save them in out/figures: the fused regions in one worker of
+    `pool` and the others in another, side by side, where a pool is given."""
+    (out / "figures").mkdir(exist_ok=True)
+    if pool is None:
+        return save_figures(out, table)
+    alone, rest = pool.submit(save_figures, out, table, only={ALONE}), pool.submit(save_figures, out, table, besides={ALONE})
+    return rest.result() + alone.result()
+
+
+def save_figures(out: Path, table: pd.DataFrame, only: set[str] | None = None, besides: frozenset[str] | set[str] = frozenset()) -> list[Path]:
+    """Draw and save the figures `draw` gives for `only` and `besides`."""
+    return [save(fig, out / "figures" / name, dpi=DPI.get(name, 130)) for name, fig in draw(out, table, only, besides).items()]
+
+
+def draw(out: Path, table: pd.DataFrame, only: set[str] | None = None, besides: frozenset[str] | set[str] = frozenset()) -> dict:
     """The sweep's figures by file name: maximum temperature and melt pool against time, the fused
-    regions, and (for more than one grid point) the power-speed map."""
+    regions, and (for more than one grid point) the power-speed map; only those in `only`, where
+    given, and none in `besides`."""
+
+    def want(name: str) -> bool:
+        return (only is None or name in only) and name not in besides
+
     cases = list(_ok_cases(out, table))
     if not cases:
         return {}
     drawn = {}
+    if want("max_temperature_vs_time.png") or want("melt_pool_vs_time.png"):
+        drawn.update(_time_series(cases))
+    drawn = {name: fig for name, fig in drawn.items() if want(name)}
+    if want("fused_regions.png"):
+        drawn["fused_regions.png"] = _fused_regions(cases)
+    ok = table[table["status"] == "ok"]
+    if want("power_speed_map.png"):
+        fig = _power_speed_map(ok)
+        if fig is not None:
+            drawn["power_speed_map.png"] = fig
+    if want("track_overlap_vs_energy_density.png") and "track_overlap_fraction" in ok and len(ok):
+        drawn["track_overlap_vs_energy_density.png"] = draw_process_window(ok)
+    return drawn
+
+
+def _time_series(cases: list) -> dict:
     # fixed margins, not constrained layout: every sweep draws these (see core/figures.subplots)
     fig1, ax1 = subplots(figsize=(6.5, 4), margins=(0.7, 0.15, 0.5, 0.3))
     fig2, ax2 = subplots(figsize=(6.5, 4), margins=(0.7, 0.15, 0.5, 0.3))
@@ -55,15 +88,19 @@ def draw(out: Path, table: pd.DataFrame) -> dict:
     ax2.title.set_fontsize(10)
     for ax in (ax1, ax2):
         ax.legend(fontsize=7)
-    drawn["max_temperature_vs_time.png"], drawn["melt_pool_vs_time.png"] = fig1, fig2
+    return {"max_temperature_vs_time.png": fig1, "melt_pool_vs_time.png": fig2}
 
+
+def _fused_regions(cases: list):
     n = len(cases)
     fig, axes = subplots(n, 1, figsize=(7, 2.3 * n), margins=(0.6, 0.2, 0.5, 0.3), gaps=(0.0, 0.8), squeeze=False)
     for ax, (r, case, _, summary) in zip(axes[:, 0], cases):
         draw_fused_region(case, ax=ax, fused=(summary or {}).get("fused"))
-    drawn["fused_regions.png"] = fig
+    return fig
 
-    ok = table[table["status"] == "ok"]
+
+def _power_speed_map(ok: pd.DataFrame):
+    """Peak temperature and fused area over the grid's powers and speeds; None for one point."""
     powers, speeds = sorted(ok["power_W"].unique()), sorted(ok["speed_m_s"].unique())
     if len(powers) * len(speeds) > 1:
         fig, axes = subplots(1, 2, figsize=(9, 3.6), margins=(0.75, 0.15, 0.5, 0.35), gaps=(1.0, 0.0))
@@ -87,10 +124,8 @@ def draw(out: Path, table: pd.DataFrame) -> dict:
             ax.set_yticks(range(len(speeds)), [f"{s:g}" for s in speeds])
             ax.set(xlabel="laser power (W)", ylabel="scan speed (m/s)", title=label)
             fig.colorbar(im, ax=ax)
-        drawn["power_speed_map.png"] = fig
-    if "track_overlap_fraction" in ok and len(ok):
-        drawn["track_overlap_vs_energy_density.png"] = draw_process_window(ok)
-    return drawn
+        return fig
+    return None
 
 
 def draw_process_window(ok: pd.DataFrame):

@@ -8,7 +8,7 @@ import os
 import re
 import sys
 import tomllib
-from concurrent.futures import ProcessPoolExecutor, as_completed
+from concurrent.futures import BrokenExecutor, ProcessPoolExecutor, as_completed
 from contextlib import contextmanager
 from dataclasses import dataclass
 from multiprocessing import get_context
@@ -193,21 +193,27 @@ def _run(out: Path, points: list[Point], scenes: list[scene_mod.Scene], jobs: in
         for p, s, folder in todo:
             _run_one(s.to_dict(), str(beds[bed_mod.bed_key(s)].folder), str(folder))
             bar.update(1)
-    else:
-        with _workers_without_the_main_script(), ProcessPoolExecutor(max_workers=jobs, mp_context=get_context("spawn")) as pool:
-            futs = {pool.submit(_run_one, s.to_dict(), str(beds[bed_mod.bed_key(s)].folder), str(folder)): folder for p, s, folder in todo}
-            for fut in as_completed(futs):
-                try:
-                    fut.result()
-                except Interrupted:  # a signal: the case wrote its folder; stop the sweep (a rerun continues)
-                    pool.shutdown(wait=True, cancel_futures=True)
-                    raise
-                except Exception as e:  # a crashed worker still leaves a failed record
-                    write_json(futs[fut] / "summary.json", failed_summary(f"{type(e).__name__}: {e}"))
-                bar.update(1)
-    bar.close()
-    table = collect(out, points, scenes)
-    sweep_report.figures(out, table)
+        bar.close()
+        table = collect(out, points, scenes)
+        sweep_report.figures(out, table)
+        return table
+    with _workers_without_the_main_script(), ProcessPoolExecutor(max_workers=jobs, mp_context=get_context("spawn")) as pool:
+        futs = {pool.submit(_run_one, s.to_dict(), str(beds[bed_mod.bed_key(s)].folder), str(folder)): folder for p, s, folder in todo}
+        for fut in as_completed(futs):
+            try:
+                fut.result()
+            except Interrupted:  # a signal: the case wrote its folder; stop the sweep (a rerun continues)
+                pool.shutdown(wait=True, cancel_futures=True)
+                raise
+            except Exception as e:  # a crashed worker still leaves a failed record
+                write_json(futs[fut] / "summary.json", failed_summary(f"{type(e).__name__}: {e}"))
+            bar.update(1)
+        bar.close()
+        table = collect(out, points, scenes)
+        try:
+            sweep_report.figures(out, table, pool)  # the workers are warm: the figures side by side
+        except BrokenExecutor:  # a worker died with its case (recorded above): draw them here
+            sweep_report.figures(out, table)
     return table
 
 

@@ -116,6 +116,9 @@ def test_parallel_sweep_over_two_processes(tmp_path):
                                     "--speed", "1", *sum((["--set", b] for b in BASE), [])])
     assert res.exit_code == 0, res.output + res.stderr
     assert (pd.read_csv(tmp_path / "sweep.csv")["status"] == "ok").all()
+    # its figures drawn in the two workers, side by side: the same set a one-process sweep draws
+    assert {p.name for p in (tmp_path / "figures").iterdir()} == {"max_temperature_vs_time.png", "melt_pool_vs_time.png",
+                                                                  "fused_regions.png", "power_speed_map.png"}
 
 
 @pytest.mark.slow
