@@ -233,28 +233,12 @@ def test_deposited_and_poured_beds_share_their_radial_distribution():
     assert difference(gp, gl) > 0.5
 
 
-def test_a_sphere_on_a_wall_rolls_over_a_sphere_on_the_wall():
-    """A sphere touching the wall x = 0, just past the top of a sphere that stands on the wall too:
-    rolling over it along the wall is a roll on the sphere and the wall. Taken on the sphere alone,
-    round-off made the wall a plane it headed through: it stopped and started again until MAX_MOVES
-    left it near the top (three such spheres in the 6647-particle bed, which then rolled on in the
-    LAMMPS settle for 25 ms)."""
-    from slswf.core.deposition import _Deposit
-
-    dep = _Deposit(10.0, 10.0, np.ones(2))
-    dep.cols.add(0, (1.0, 5.0, 1.0), 1.0)  # on the plate, against the wall x = 0
-    dep.walls = dep._walls(1.0)
-    a = np.radians(9.0)
-    p = (1.0, 5.0 + 2 * np.sin(a), 1.0 + 2 * np.cos(a))
-    for _ in range(10):
-        p, contacts, done, _ = dep._roll(p, 1.0, [c for c in ([("s", 0), ("x0",)] if _ == 0 else contacts)])
-        if done:
-            break
-    assert done and np.allclose(p, (1.0, 7.0, 1.0))  # down the far side, along the wall, to the plate
-
-
 def test_deposition_brings_every_sphere_to_rest():
-    """The hatch example's bed (2216 spheres): none is left mid-roll or dropped again for it."""
+    """The hatch example's bed (2216 spheres): none is left mid-roll or dropped again for it. Before
+    e58d38a two were left by MAX_MOVES, each after stalling on a roll along a side wall over a
+    sphere standing on that wall (the roll on that sphere alone, a tie with the roll on it and the
+    wall, made the wall in round-off a plane it headed through, so it stopped and started again);
+    `unheld` finds exactly those two on the old code."""
     from slswf import scene
     from slswf.core.deposition import deposit
 

@@ -21,7 +21,7 @@ class Figure(matplotlib.figure.Figure):
 
 
 def subplots(nrows: int = 1, ncols: int = 1, figsize: tuple[float, float] = (6, 4),
-             margins: tuple[float, float, float, float] | None = None, gaps: tuple[float, float] = (0.0, 0.0),
+             margins: tuple[float, float, float, float] | None = None, gaps: tuple[float, float] | None = None,
              **kw: Any) -> tuple[Figure, Any]:
     """Like pyplot.subplots with constrained layout, or with fixed `margins` (left, right, bottom,
     top, in inches) and `gaps` between the axes (across, down, in inches) for the figures every
@@ -33,10 +33,11 @@ def subplots(nrows: int = 1, ncols: int = 1, figsize: tuple[float, float] = (6, 
     fig = Figure(figsize=figsize)
     left, right, bottom, top = margins
     w, h = figsize
-    ax_w = (w - left - right - (ncols - 1) * gaps[0]) / ncols  # matplotlib takes the gaps as fractions of an axes
-    ax_h = (h - bottom - top - (nrows - 1) * gaps[1]) / nrows
-    fig.subplots_adjust(left=left / w, right=1 - right / w, bottom=bottom / h, top=1 - top / h,
-                        wspace=gaps[0] / ax_w, hspace=gaps[1] / ax_h)
+    fig.subplots_adjust(left=left / w, right=1 - right / w, bottom=bottom / h, top=1 - top / h)
+    if gaps is not None:  # (else matplotlib's: a fifth of an axes)
+        ax_w = (w - left - right - (ncols - 1) * gaps[0]) / ncols  # matplotlib takes the gaps as fractions of an axes
+        ax_h = (h - bottom - top - (nrows - 1) * gaps[1]) / nrows
+        fig.subplots_adjust(wspace=gaps[0] / ax_w, hspace=gaps[1] / ax_h)
     return fig, fig.subplots(nrows, ncols, **kw)
 
 
