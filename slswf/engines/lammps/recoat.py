@@ -41,9 +41,10 @@ from .mpi import new_lammps, working_directory
 from .pour import pour_parameters
 
 SPREAD_EXCESS = 1.0  # powder brought in, over what fills the previous surface up to the blade's edge at 0.58 solid fraction
-SPREAD_ALGORITHM = 7  # bump when the recipe changes: invalidates cached spreads
-MAX_SETTLE = 5e-2  # s of settling after the blade has passed, at most (its last largest speed is recorded): the layer the
-# blade leaves creeps on for tens of ms (the two-layer example's came to rest 29 ms after the blade)
+SPREAD_ALGORITHM = 8  # bump when the recipe changes: invalidates cached spreads
+MAX_SETTLE = 0.1  # s of settling after the blade has passed, at most (its last largest speed is recorded): the layer the
+# blade leaves creeps on for tens of ms (the two-layer example's came to rest 30 ms after the blade, the three-layer
+# build's third layer 55.8 ms after it: past the 50 ms this was before)
 CHAMBER_CLEARANCE = 0.5  # of the largest radius: the chamber wall's top below the blade's edge (the blade's clearance
 # over the machine's deck). With none the blade pinched particles against the wall's top and threw them up at ~0.1 m/s:
 # the two-layer example's third layer was still moving 50 ms later; with 0.25-1.0 r_max both spreads rest in 24-39 ms
