@@ -194,9 +194,7 @@ def _run(out: Path, points: list[Point], scenes: list[scene_mod.Scene], jobs: in
             _run_one(s.to_dict(), str(beds[bed_mod.bed_key(s)].folder), str(folder))
             bar.update(1)
         bar.close()
-        table = collect(out, points, scenes)
-        sweep_report.figures(out, table)
-        return table
+        return _table_and_figures(out, points, scenes)
     with _workers_without_the_main_script(), ProcessPoolExecutor(max_workers=jobs, mp_context=get_context("spawn")) as pool:
         futs = {pool.submit(_run_one, s.to_dict(), str(beds[bed_mod.bed_key(s)].folder), str(folder)): folder for p, s, folder in todo}
         for fut in as_completed(futs):
@@ -209,11 +207,16 @@ def _run(out: Path, points: list[Point], scenes: list[scene_mod.Scene], jobs: in
                 write_json(futs[fut] / "summary.json", failed_summary(f"{type(e).__name__}: {e}"))
             bar.update(1)
         bar.close()
-        table = collect(out, points, scenes)
-        try:
-            sweep_report.figures(out, table, pool)  # the workers are warm: the figures side by side
-        except BrokenExecutor:  # a worker died with its case (recorded above): draw them here
-            sweep_report.figures(out, table)
+        return _table_and_figures(out, points, scenes, pool)
+
+
+def _table_and_figures(out: Path, points: list[Point], scenes: list[scene_mod.Scene], pool: ProcessPoolExecutor | None = None) -> pd.DataFrame:
+    """sweep.csv, then the comparison figures (in the sweep's warm workers where it has them)."""
+    table = collect(out, points, scenes)
+    try:
+        sweep_report.figures(out, table, pool)
+    except BrokenExecutor:  # a worker died with its case (recorded as failed): draw them here
+        sweep_report.figures(out, table)
     return table
 
 
