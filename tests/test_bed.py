@@ -179,6 +179,7 @@ def test_deposited_bed_settles_in_lammps_like_a_poured_one(poured):
     pairs, delta = d.contacts()
     assert delta.max() < 0.02 * s.bed.particle_radius
     assert set(d.info["generation_wall_s"]) == {"placement", "settle", "total"}
+    assert d.info["deposition"] == {"redropped_overlapping": 0, "redropped_unfinished": 0} and "deposition" not in p.info  # bed.json
     assert d.info["settle_time_s"] < p.info["settle_time_s"]  # it starts at rest: less to settle
 
 
