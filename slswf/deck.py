@@ -18,6 +18,20 @@ ATOM_STYLES = {
 DATA_FILES = {"sphere": "bed.data", "bpm/sphere": "bed.bpm.data"}
 
 
+def processor_grid(scene) -> str:
+    """LAMMPS' `processors` for the run: one layer of ranks in z, and, where every track of the scan
+    runs along x (or every one along y), no cut across that direction: the ranks then lie side by
+    side along the track, so that each holds a part of the beam's window at every step (the beam's
+    share of a step is the part that is not spread evenly over the bed), instead of the beam
+    working on one rank while the others wait. Otherwise LAMMPS' own choice."""
+    segments = [(b[0] - a[0], b[1] - a[1]) for t in scene.laser.tracks for a, b in zip(t, t[1:])]
+    if segments and all(dy == 0.0 for _, dy in segments):
+        return "processors      1 * 1  # every track along x: ranks side by side in y (the beam's work shared)"
+    if segments and all(dx == 0.0 for dx, _ in segments):
+        return "processors      * 1 1  # every track along y: ranks side by side in x (the beam's work shared)"
+    return "processors      * * 1"
+
+
 def effects_block(model: Model) -> str:
     effs = model.effects
     law = contact_law(model)
@@ -91,7 +105,7 @@ def run_deck(model: Model, ts: Timestep, version: str = "") -> str:
         skin=fmt(0.2 * float(model.bed.radius.min())),
         neigh_modify="once yes" if frozen else "delay 0 every 1 check yes",
         effects_block=effects_block(model), dump=dump, ledger_properties=props, ledger_columns=columns,
-        atom_style=atom_style, read_data=read_data,
+        atom_style=atom_style, read_data=read_data, processors=processor_grid(s),
         newton="newton          off on  # pairs: each rank has its atoms' whole heat flow when the callback reads it\n"
         if any(e.storage(model) is not None for e in model.effects) else "",
     )

@@ -209,12 +209,14 @@ def test_surface_split_of_a_separable_beam_is_the_pixel_sum(poured):
         assert t_rl == pytest.approx(t_px, rel=1e-11) and r_rl == pytest.approx(r_px, rel=1e-12)
         lit.append(a_px.sum() > 0)
         # two ranks, each with half the particles in its own order: each takes its own particles'
-        # share, the window's transmitted and reflected power are the whole window's on both
+        # share, and the ranks' shares of the transmitted and reflected power add up to the window's
         ids = rng.permutation(poured.n)
+        t_sum = r_sum = 0.0
         for rows in (ids[: poured.n // 2], ids[poured.n // 2:]):
             a_rank, t_rank, r_rank = surf.split_separable(i0, i1, j0, j1, gx, gy, rows)
             np.testing.assert_allclose(a_rank, a_px[rows], rtol=1e-12, atol=1e-14 * a_px.max())
-            assert t_rank == pytest.approx(t_px, rel=1e-11) and r_rank == pytest.approx(r_px, rel=1e-12)
+            t_sum, r_sum = t_sum + t_rank, r_sum + r_rank
+        assert t_sum == pytest.approx(t_px, rel=1e-11) and r_sum == pytest.approx(r_px, rel=1e-12)
     assert lit[0] and lit[2]  # the corner window may see only the plate
 
 

@@ -158,3 +158,19 @@ def test_liggghts_refuses_an_auto_cadence_that_cannot_divide_the_run():
         LiggghtsEngine(m, Timestep(dt=1e-5, steps_per_output=2, steps=163, limits=(), binding=None))
     with pytest.raises(SceneError, match="whole number of output intervals"):
         LiggghtsEngine(Model(small(), lattice_bed(small())), Timestep(dt=1e-5, steps_per_output=2, steps=163, limits=(), binding=None))
+
+
+@pytest.mark.parametrize("laser, grid", [
+    ({"path": [[0.7e-3, 0.25e-3], [0.1e-3, 0.25e-3]]}, "1 * 1"),  # along x: no cut across x
+    ({"path": [[0.4e-3, 0.05e-3], [0.4e-3, 0.45e-3]]}, "* 1 1"),  # along y
+    ({"path": [[0.1e-3, 0.1e-3], [0.7e-3, 0.4e-3]]}, "* * 1"),  # oblique: LAMMPS' choice
+    ({"path": [[0.1e-3, 0.1e-3], [0.7e-3, 0.1e-3], [0.7e-3, 0.4e-3]]}, "* * 1"),  # a corner
+    ({"pattern": "hatch", "hatch_region": [[0.1e-3, 0.1e-3], [0.7e-3, 0.4e-3]], "hatch_spacing": 100e-6,
+      "hatch_angle": 90.0}, "* 1 1"),
+])
+def test_ranks_lie_along_the_tracks(laser, grid):
+    """The ranks' grid has no cut across the direction every track runs in, so that every rank
+    holds part of the beam's window (one layer of ranks in z always)."""
+    s = make_scene(bed={"length": 0.8e-3, "width": 0.5e-3, "thickness": 0.2e-3}, laser={"radius": 100e-6, **laser})
+    line = next(ln for ln in deck_for(s).splitlines() if ln.startswith("processors"))
+    assert line.split("#")[0].split()[1:] == grid.split()

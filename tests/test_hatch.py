@@ -85,6 +85,17 @@ def test_beam_on_time_and_scan_time_are_the_closed_form(jump):
         np.testing.assert_allclose(beam.position(t), [2.5e-3, 0.4e-3], rtol=1e-9)
 
 
+@pytest.mark.parametrize("laser", [{**HATCH, "jump_time": 2e-4, "strategy": "serpentine"},
+                                   {"path": [[0.2e-3, 0.3e-3], [1.5e-3, 0.3e-3], [1.5e-3, 0.9e-3], [0.4e-3, 0.5e-3]]}])
+def test_the_beams_point_is_its_position(laser):
+    """BeamPath.point (one time, the laser's per-step call) gives position's numbers to the bit:
+    before the scan, on the tracks and their knots, in the jumps, after the scan."""
+    beam = BeamPath(make_scene(laser=laser).laser)
+    times = np.r_[-1e-4, np.linspace(0.0, beam.t_end, 997), np.concatenate(beam.knots), beam.t_off, beam.t_end + 1e-4]
+    got = np.array([beam.point(t) for t in times])
+    assert np.array_equal(got, beam.position(times))
+
+
 def test_hatch_fields_are_checked_and_named():
     with pytest.raises(SceneError, match="laser.hatch_region: missing"):
         make_scene(laser={"pattern": "hatch", "hatch_spacing": 1e-4})

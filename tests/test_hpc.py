@@ -185,6 +185,11 @@ def test_two_ranks_give_the_result_of_one(tmp_path):
     assert b["peak_temperature_K"] == pytest.approx(a["peak_temperature_K"], rel=1e-9)
     assert b["fused"]["particles"] == a["fused"]["particles"]
     assert b["energy"]["stored_J"] == pytest.approx(a["energy"]["stored_J"], rel=1e-9)
+    # the side records are each rank's share, summed over the ranks
+    scale = a["energy"]["laser_absorbed_J"]
+    for term in ("laser_transmitted_J", "laser_reflected_J", "laser_outside_J"):
+        assert b["energy"][term] == pytest.approx(a["energy"][term], rel=1e-9, abs=1e-12 * scale), term
+    assert b["energy"]["laser_reflected_J"] > 0
     ta, tb = pd.read_csv(tmp_path / "one" / "particles.csv"), pd.read_csv(two / "particles.csv")
     assert (tb["peak_temperature_K"] - ta["peak_temperature_K"]).abs().max() < 1e-9 * ta["peak_temperature_K"].max()
 

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import math
+import re
 
 import numpy as np
 import pandas as pd
@@ -188,6 +189,10 @@ def test_guard_stops_an_unstable_run(hand_bed, tmp_path):
     assert summary["status"] == "failed"
     assert "below the coldest boundary" in summary["error"] or "above" in summary["error"]
     assert read_summary(tmp_path / "case")["status"] == "failed"
+    # the callback stopped LAMMPS within the first output segment of 10 steps, right after the step
+    # it flagged, instead of letting the run go on to overflow
+    loops = re.findall(r"Loop time of \S+ on \d+ procs for (\d+) steps", (tmp_path / "case" / "log.lammps").read_text())
+    assert len(loops) == 1 and int(loops[0]) < 10, loops
 
 
 @pytest.mark.parametrize("engine", ["lammps", "reference"])

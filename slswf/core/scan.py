@@ -119,6 +119,19 @@ class BeamPath:
             out[at, 0], out[at, 1] = x, y
         return out.reshape(np.shape(t) + (2,))
 
+    def point(self, t: float) -> Point:
+        """`position` of one time, without the array work (the laser's per-step call): the same
+        arithmetic, so the same numbers to the bit."""
+        t = min(max(float(t), 0.0), self.t_end)
+        k = min(max(int(np.searchsorted(self.t_on, t, side="right")) - 1, 0), len(self.tracks) - 1)
+        p, times = self.tracks[k], self.knots[k]
+        if k + 1 < len(self.tracks) and t > self.t_off[k]:  # in the jump after track k
+            a, b = self.t_off[k], self.t_on[k + 1]
+            f = (t - a) / (b - a)
+            q = self.tracks[k + 1][0]
+            return float(p[-1, 0] + f * (q[0] - p[-1, 0])), float(p[-1, 1] + f * (q[1] - p[-1, 1]))
+        return float(np.interp(t, times, p[:, 0])), float(np.interp(t, times, p[:, 1]))
+
     def is_on(self, t: float) -> bool:
         k = int(self.track_at(t))
         return k >= 0 and t <= self.t_off[k]

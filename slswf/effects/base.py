@@ -53,7 +53,8 @@ class StepState:
     mass: np.ndarray | None = None  # the engine's own particle masses (kg), where it has them
     xyz: np.ndarray | None = None  # positions (m), where the engine moves the particles
     props: Mapping[str, np.ndarray] = field(default_factory=dict)
-    extra: dict[str, float] = field(default_factory=dict)  # side rates (W) reported for the record, not the balance
+    # side rates (W) reported for the record, not the balance: this rank's share, summed over ranks
+    extra: dict[str, float] = field(default_factory=dict)
     # the particles a contact of this rank's can reach: its own first, then its copies of other
     # ranks' neighbours (ghost atoms), with their temperatures; None: `rows` and `temperature` alone
     reach_rows: np.ndarray | None = None
@@ -72,6 +73,7 @@ class OnRank:
         self._rows: np.ndarray | None = None
         self._local: np.ndarray | None = None
         self._nonzero: np.ndarray | None = None
+        self._nonzero_values: np.ndarray | None = None
         self._identity_of: np.ndarray | None = None
         self._identity = False
 
@@ -79,6 +81,7 @@ class OnRank:
         if rows is not self._rows:  # the cache holds `rows`, so its id cannot be reused by another array
             self._rows, self._local = rows, self.values[rows]
             self._nonzero = np.flatnonzero(self._local)
+            self._nonzero_values = self._local[self._nonzero]
         return self._local
 
     def is_identity(self, rows: np.ndarray) -> bool:
@@ -100,7 +103,7 @@ class OnRank:
         others (a surface law: only particles seen from above, or touching the plate, have one)."""
         at = self.nonzero(rows)
         q = np.zeros(len(rows))
-        q[at] = law(self._local[at], temperature[at])
+        q[at] = law(self._nonzero_values, temperature[at])
         return q
 
 

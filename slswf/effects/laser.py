@@ -54,10 +54,6 @@ class SurfaceExposure:
         lit = who >= 0
         self.run_ix, self.run_j0, self.run_j1, self.run_owner = ix[lit], j0[lit], j1[lit], who[lit]
         self.row_runs = np.searchsorted(self.run_ix, np.arange(nx + 1))  # runs of row i: row_runs[i]:row_runs[i + 1]
-        # the gaps (rays that reach the plate) as runs too: what is transmitted, and, with the
-        # window's total, what is reflected, without the lit runs of other ranks' particles
-        self.gap_ix, self.gap_j0, self.gap_j1 = ix[~lit], j0[~lit], j1[~lit]
-        self.gap_rows = np.searchsorted(self.gap_ix, np.arange(nx + 1))
         self._rank: tuple | None = None
 
     def split(self, i0: int, i1: int, j0: int, j1: int, q: np.ndarray) -> tuple[np.ndarray, float, float]:
@@ -72,8 +68,12 @@ class SurfaceExposure:
                         rows: np.ndarray | None = None) -> tuple[np.ndarray, float, float]:
         """`split` of the pixel powers q = outer(gx, gy) (the Gaussian is separable): each run of one
         owner along a row takes gx[row] x (the sum of gy over the run), from a running sum of gy.
-        With `rows` (a rank's particles) only their runs are summed and the absorbed power comes
-        by position in `rows`; transmitted and reflected are the whole window's either way."""
+        What the lit runs do not take went through the gaps: transmitted = the window's total less
+        the lit runs' sum. With `rows` (a rank's particles) only their runs are summed: the
+        absorbed power comes by position in `rows`, and transmitted and reflected are this rank's
+        shares, which add up over the ranks to the window's: reflected (1 - A) x its lit runs,
+        transmitted len(rows)/n of the window's total less its lit runs (so a rank's share may be
+        negative; the sum is not, but for round-off)."""
         # the running sum of gy over every column of the bed: 0 before the window, constant after
         # it, so that a run's sum is two lookups, its part outside the window adding nothing
         ny = self.owner.shape[1]
@@ -86,25 +86,26 @@ class SurfaceExposure:
         else:
             run_rows, run_j0, run_j1, who = self._runs_of(rows)
             n = len(rows)
-        absorbed = self.a * np.bincount(who[run_rows[i0]:run_rows[i1]], minlength=n,
-                                        weights=_run_sums(run_rows, run_j0, run_j1, i0, i1, gx, cum))
-        gap = float(_run_sums(self.gap_rows, self.gap_j0, self.gap_j1, i0, i1, gx, cum).sum())
+        sums = _run_sums(run_rows, run_j0, run_j1, i0, i1, gx, cum)
+        absorbed = self.a * np.bincount(who[run_rows[i0]:run_rows[i1]], weights=sums, minlength=n)  # float if no run
+        lit = float(sums.sum())
         total = float(gx.sum()) * float(cum[-1])
-        lit = total - gap
-        if lit <= 1e-12 * total:  # only gaps under the beam: 0, not the rounding of two sums (+-1e-15)
-            lit = 0.0
+        if rows is not None:
+            return absorbed, total * (len(rows) / self.n) - lit, (1.0 - self.a) * lit
+        gap = total - lit
+        if gap <= 1e-12 * total:  # no gap under the beam: 0, not the rounding of two sums (+-1e-15)
+            gap = 0.0
         return absorbed, gap, (1.0 - self.a) * lit
 
     def _runs_of(self, rows: np.ndarray) -> tuple:
-        """The runs of the particles in `rows`, their owners as positions in `rows` (kept while the
-        rank holds the same particles)."""
+        """The runs of the particles in `rows` (row starts, columns, owners as positions in `rows`),
+        kept while the rank holds the same particles."""
         if self._rank is None or self._rank[0] is not rows:
             where = np.full(self.n, -1, dtype=np.int64)
             where[rows] = np.arange(len(rows))
             mine = where[self.run_owner] >= 0
-            ix = self.run_ix[mine]
-            self._rank = (rows, np.searchsorted(ix, np.arange(self.owner.shape[0] + 1)), self.run_j0[mine], self.run_j1[mine],
-                          where[self.run_owner[mine]])
+            self._rank = (rows, np.searchsorted(self.run_ix[mine], np.arange(self.owner.shape[0] + 1)), self.run_j0[mine],
+                          self.run_j1[mine], where[self.run_owner[mine]])
         return self._rank[1:]
 
 
@@ -113,7 +114,10 @@ def _run_sums(row_runs, run_j0, run_j1, i0, i1, gx, cum) -> np.ndarray:
     the window (cum: the running sum of gy over the bed's columns, see split_separable). The runs
     are ordered by row, so each row's gx repeats over its runs."""
     a, b = row_runs[i0], row_runs[i1]
-    return np.repeat(gx, np.diff(row_runs[i0: i1 + 1])) * (cum[run_j1[a:b]] - cum[run_j0[a:b]])
+    sums = np.take(cum, run_j1[a:b])  # take: a third faster than indexing for a 1-d gather
+    sums -= np.take(cum, run_j0[a:b])
+    sums *= np.repeat(gx, np.diff(row_runs[i0: i1 + 1]))
+    return sums
 
 
 class VolumetricExposure:
@@ -161,7 +165,10 @@ class VolumetricExposure:
     def split_separable(self, i0: int, i1: int, j0: int, j1: int, gx: np.ndarray, gy: np.ndarray,
                         rows: np.ndarray | None = None) -> tuple[np.ndarray, float, float]:
         absorbed, transmitted, reflected = self.split(i0, i1, j0, j1, np.outer(gx, gy))
-        return (absorbed if rows is None else absorbed[rows]), transmitted, reflected
+        if rows is None:
+            return absorbed, transmitted, reflected
+        share = len(rows) / self.n  # every rank splits the whole window: a rank's share of its records
+        return absorbed[rows], transmitted * share, reflected * share
 
 
 def exposure(model, xyz: np.ndarray | None = None):
@@ -202,7 +209,7 @@ class LaserSource:
 
     def factors(self, t: float):
         """(box, gx, gy): the window's pixel powers are outer(gx, gy)."""
-        bx, by = self.path.position(t)
+        bx, by = self.path.point(t)
         i0, i1 = max(0, int((bx - self.reach) / self.h)), min(self.nx, int(math.ceil((bx + self.reach) / self.h)))
         j0, j1 = max(0, int((by - self.reach) / self.h)), min(self.ny, int(math.ceil((by + self.reach) / self.h)))
         dx = (np.arange(i0, i1) + 0.5) * self.h - bx
@@ -216,22 +223,27 @@ class LaserSource:
         """Mean W absorbed by each particle over the step [t0, t1] (with `rows`, a rank's
         particles: by position in `rows`, the beam split over their runs only); sets
         `transmitted` (mean W that reaches the plate, through gaps or, volumetric, through the
-        particles), `reflected` and `outside`, the whole beam's. A step the beam is on for only
-        part of counts only that part (exact in energy)."""
+        particles), `reflected` and `outside` over the whole beam. A step the beam is on for only
+        part of counts only that part (exact in energy). With `rows`, transmitted, reflected and
+        outside are this rank's shares (outside: len(rows)/n of it), which add up over the ranks."""
         self.transmitted = self.reflected = self.outside = 0.0
-        absorbed = np.zeros(self.n if rows is None else len(rows))
-        if self.power == 0.0:
-            return absorbed
-        for on, t in self.path.pieces(t0, t1, t_mid):  # one piece, but for a step across a short jump
+        absorbed = None
+        # one piece, but for a step across a short jump
+        pieces = self.path.pieces(t0, t1, t_mid) if self.power != 0.0 else []
+        for on, t in pieces:
             box, gx, gy = self.factors(t)
             if on != 1.0:
                 gx = gx * on
             part, transmitted, reflected = self.exposure.split_separable(*box, gx, gy, rows)
-            absorbed += part
+            if absorbed is None:
+                absorbed = part  # a new array of the split's: no copy for the usual single piece
+            else:
+                absorbed += part
             self.transmitted += transmitted
             self.reflected += reflected
-            self.outside += max(self.power * on - float(gx.sum()) * float(gy.sum()), 0.0)  # the beam beyond the bed's edges
-        return absorbed
+            outside = max(self.power * on - float(gx.sum()) * float(gy.sum()), 0.0)  # the beam beyond the bed's edges
+            self.outside += outside if rows is None else outside * len(rows) / self.n
+        return np.zeros(self.n if rows is None else len(rows)) if absorbed is None else absorbed
 
 
 def absorption_profile(case) -> tuple[np.ndarray, np.ndarray, float] | None:

@@ -36,14 +36,15 @@ class Tracker:
 
     def observe(self, temperature: np.ndarray, t: float, peak: np.ndarray, t_peak: np.ndarray, t_fused: np.ndarray) -> None:
         """Temperatures at time t: raise peaks, stamp their times and the first time fused (in place)."""
+        # whole-array masks, not index lists: while a bed heats most particles are hotter than
+        # ever every step, and gathering them by index costs four times as much (1e5 particles)
         with np.errstate(invalid="ignore"):
-            hotter = np.flatnonzero(temperature > peak)
-        if len(hotter):
-            th = temperature[hotter]
-            peak[hotter] = th
-            t_peak[hotter] = t
-            first = hotter[(t_fused[hotter] < 0) & (th >= self.t_fuse)]
-            t_fused[first] = t
+            hotter = temperature > peak
+        np.copyto(peak, temperature, where=hotter)
+        np.copyto(t_peak, t, where=hotter)
+        if temperature.max(initial=-np.inf) >= self.t_fuse:  # NaN is flagged by the guard, not fused
+            with np.errstate(invalid="ignore"):
+                np.copyto(t_fused, t, where=hotter & (t_fused < 0) & (temperature >= self.t_fuse))
 
 
 class Guard:

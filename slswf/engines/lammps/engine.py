@@ -29,7 +29,7 @@ from ...model import Model
 from ...stability import Timestep
 from ..base import Final, Segment
 from ..records import Guard, Tracker, fused_times, initial_segment
-from .mpi import all_agree, barrier, mpi_rank, new_lammps, working_directory, world_size
+from .mpi import all_agree, all_sum, barrier, mpi_rank, new_lammps, working_directory, world_size
 
 TRACKED = ("tpeak", "tpeak_time", "tfused", "bad", "stored")  # slswf's own per-atom properties (run.lmp)
 
@@ -56,7 +56,9 @@ class LammpsEngine:
             raise ValueError("more than one enabled effect defines how heat is stored")
         self.storage = storages[0] if storages else None
         self.moving = not model.frozen
-        self.side: dict[str, float] = {}  # side records, global (the same on every rank), J
+        # side records (J), this rank's shares: the laws report each rank's part, summed over the
+        # ranks once per segment (a rank that holds none of a record's particles adds 0)
+        self.side: dict[str, float] = {t: 0.0 for e in model.effects for t in e.side_terms}
         self.step = 0
         self._runs = 0  # runs of this instance: the first does a full setup
         self.lmp = None
@@ -133,11 +135,11 @@ class LammpsEngine:
             self._last_step = step
             p = s.props
             bad = self.guard.flag(s.temperature, p["bad"])
-            if self.ranks > 1:  # fix halt stops the run on every rank alike
+            if self.ranks > 1:  # every rank stops at the same step, or the others wait for it
                 bad = not all_agree(not bad)
             if bad:
                 self._flagged = True
-                self.lmp.set_internal_variable("slswf_halt", 1.0)
+                self.lmp.force_timeout()  # the run loop stops after this step (a soft stop)
             self.tracker.observe(s.temperature, s.t, p["tpeak"], p["tpeak_time"], p["tfused"])
         for law, term, native in self.laws:
             q = law(s)
@@ -175,7 +177,8 @@ class LammpsEngine:
         `checkpoint` returned): the per-atom state comes from the restart, the deck defines the
         rest again; the dump keeps its frames before the checkpoint and appends."""
         self.step = self._last_step = int(state["step"])
-        self.side = {k: float(v) for k, v in state["side"].items()}
+        # the checkpoint holds the totals: rank 0 carries them on, the other ranks' shares start at 0
+        self.side = {k: float(v) if self.rank == 0 else 0.0 for k, v in state["side"].items()}
         self._open(folder, log="none")
         if self.rank == 0:
             truncate_dump(Path(folder) / "melt.lammpstrj", self.step)
@@ -194,7 +197,15 @@ class LammpsEngine:
     def checkpoint(self, into: Path) -> dict:
         """Write the LAMMPS restart into `into` (collective); the engine's part of state.json."""
         self.lmp.command(f"write_restart {Path(into).name}/restart.lammps")
-        return {"step": self.step, "side": dict(self.side), "atoms": self.n_total}
+        return {"step": self.step, "side": self._side_totals(), "atoms": self.n_total}
+
+    def _side_totals(self) -> dict[str, float]:
+        """The side records summed over the ranks (collective)."""
+        names = sorted(self.side)  # the same names in the same order on every rank
+        totals = all_sum([self.side[k] for k in names])
+        if self.ranks > 1:  # energy that went somewhere: shares that cancel may round below 0
+            totals = [max(v, 0.0) for v in totals]
+        return dict(zip(names, totals))
 
     def _open(self, folder: Path, log: str) -> None:
         """Enter the case folder and start LAMMPS there (every rank)."""
@@ -257,7 +268,7 @@ class LammpsEngine:
         n = 1 + len(self.terms)  # compute reduce gives a scalar for one input, a vector for more
         sums = [lmp.extract_compute("ledger", 0, 0)] if n == 1 else [lmp.extract_compute("ledger", 0, 1)[i] for i in range(n)]
         return Segment(time=s.t, energies=dict(zip(self.terms, sums[1:])), stored=sums[0],
-                       t_max=lmp.extract_compute("Tmax", 0, 0), t_mean=lmp.extract_compute("Tmean", 0, 0), side=dict(self.side))
+                       t_max=lmp.extract_compute("Tmax", 0, 0), t_mean=lmp.extract_compute("Tmean", 0, 0), side=self._side_totals())
 
     def finish(self) -> Final:
         lmp = self.lmp

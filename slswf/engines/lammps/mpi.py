@@ -60,6 +60,8 @@ def mpiexec_path() -> Path | None:
 _MPICH_COMM_WORLD = 0x44000000  # MPI_COMM_WORLD in the MPICH ABI (the mpich wheel)
 _MPICH_INT = 0x4C000405  # MPI_INT
 _MPICH_MIN = 0x58000002  # MPI_MIN
+_MPICH_SUM = 0x58000003  # MPI_SUM
+_MPICH_DOUBLE = 0x4C00080B  # MPI_DOUBLE
 
 
 def _launcher_int(names: tuple[str, ...], default: int) -> int:
@@ -105,6 +107,18 @@ def all_agree(ok: bool) -> bool:
     lib.MPI_Allreduce(ctypes.byref(mine), ctypes.byref(everyone), 1, ctypes.c_int(_MPICH_INT), ctypes.c_int(_MPICH_MIN),
                       ctypes.c_int(_MPICH_COMM_WORLD))
     return bool(everyone.value)
+
+
+def all_sum(values: list[float]) -> list[float]:
+    """The sums over every rank of each of `values` (MPI_Allreduce of SUM; collective: every rank
+    passes as many values, in the same order). On one process: `values` themselves."""
+    if world_size() <= 1 or not values:
+        return list(values)
+    lib = _mpi()
+    n = len(values)
+    mine, everyone = (ctypes.c_double * n)(*values), (ctypes.c_double * n)()
+    lib.MPI_Allreduce(mine, everyone, n, ctypes.c_int(_MPICH_DOUBLE), ctypes.c_int(_MPICH_SUM), ctypes.c_int(_MPICH_COMM_WORLD))
+    return list(everyone)
 
 
 def barrier() -> None:
