@@ -6,6 +6,7 @@ from __future__ import annotations
 import itertools
 import os
 import re
+import signal
 import sys
 import tomllib
 from concurrent.futures import BrokenExecutor, ProcessPoolExecutor, as_completed
@@ -141,7 +142,12 @@ def check_stability(scenes: list[scene_mod.Scene], beds: dict[str, bed_mod.BedDa
             case.prepare(s, bed=beds[bed_mod.bed_key(s)])
 
 
+_IN_WORKER = False  # set in a sweep's worker process by _warm_worker
+
+
 def _run_one(scene_dict: dict, bed_folder: str, out: str) -> dict:
+    if _IN_WORKER:  # within a case, Ctrl-C interrupts it as in the sweep's own process
+        signal.signal(signal.SIGINT, signal.default_int_handler)
     try:
         scene = scene_mod.from_dict(scene_dict)
         bed = bed_mod.load(Path(bed_folder))
@@ -150,6 +156,9 @@ def _run_one(scene_dict: dict, bed_folder: str, out: str) -> dict:
         summary = failed_summary(str(e) if isinstance(e, SceneError) else f"{type(e).__name__}: {e}")
         write_json(Path(out) / "summary.json", summary)
         return summary
+    finally:
+        if _IN_WORKER:
+            signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
 def _finished(folder: Path, scene: scene_mod.Scene) -> bool:
@@ -176,26 +185,22 @@ def run(scene_path: str | None, out: Path, points: list[Point], scenes: list[sce
 def _run(out: Path, points: list[Point], scenes: list[scene_mod.Scene], jobs: int | None, force: bool, progress: bool) -> pd.DataFrame:
     for s in scenes:  # what the scene alone shows wrong, at any grid point, before any bed is poured
         check_scene(s)
-    beds: dict[str, bed_mod.BedData] = {}
-    for s in scenes:  # each distinct bed is poured once, here, before any case runs
-        key = bed_mod.bed_key(s)
-        if key not in beds:
-            beds[key] = build_bed(s, progress=progress)
-    check_stability(scenes, beds)
-    todo = []
-    for p, s in zip(points, scenes):
-        folder = out / p.folder_name
-        if force or not _finished(folder, s):
-            todo.append((p, s, claim(folder, "case", field=f"{out} case folder")))  # a failure is recorded there too
-    jobs = max(1, min(jobs or os.cpu_count() or 1, len(todo) or 1))
-    bar = progress_bar(len(points), "sweep", "case", enabled=progress, initial=len(points) - len(todo))
+    pending = [(p, s) for p, s in zip(points, scenes) if force or not _finished(out / p.folder_name, s)]
+    jobs = max(1, min(jobs or os.cpu_count() or 1, len(pending) or 1))
     if jobs == 1:
+        beds, todo = _beds_and_folders(out, scenes, pending, progress)
+        bar = progress_bar(len(points), "sweep", "case", enabled=progress, initial=len(points) - len(todo))
         for p, s, folder in todo:
             _run_one(s.to_dict(), str(beds[bed_mod.bed_key(s)].folder), str(folder))
             bar.update(1)
         bar.close()
         return _table_and_figures(out, points, scenes)
-    with _workers_without_the_main_script(), ProcessPoolExecutor(max_workers=jobs, mp_context=get_context("spawn")) as pool:
+    with _workers_without_the_main_script(), ProcessPoolExecutor(max_workers=jobs, mp_context=get_context("spawn"),
+                                                                 initializer=_warm_worker) as pool:
+        for _ in range(jobs):  # start every worker now: their imports (2 s each) overlap the pour below
+            pool.submit(_ready)
+        beds, todo = _beds_and_folders(out, scenes, pending, progress)
+        bar = progress_bar(len(points), "sweep", "case", enabled=progress, initial=len(points) - len(todo))
         futs = {pool.submit(_run_one, s.to_dict(), str(beds[bed_mod.bed_key(s)].folder), str(folder)): folder for p, s, folder in todo}
         for fut in as_completed(futs):
             try:
@@ -208,6 +213,40 @@ def _run(out: Path, points: list[Point], scenes: list[scene_mod.Scene], jobs: in
             bar.update(1)
         bar.close()
         return _table_and_figures(out, points, scenes, pool)
+
+
+def _beds_and_folders(out: Path, scenes: list[scene_mod.Scene], pending: list[tuple[Point, scene_mod.Scene]],
+                      progress: bool) -> tuple[dict[str, bed_mod.BedData], list]:
+    """Each distinct bed, poured once (or loaded from the cache) before any case runs; the
+    refusal of an unstable explicit step at any grid point; then the case folders to run, claimed
+    (a failure is recorded there too)."""
+    beds: dict[str, bed_mod.BedData] = {}
+    for s in scenes:
+        key = bed_mod.bed_key(s)
+        if key not in beds:
+            beds[key] = build_bed(s, progress=progress)
+    check_stability(scenes, beds)
+    todo = [(p, s, claim(out / p.folder_name, "case", field=f"{out} case folder")) for p, s in pending]
+    return beds, todo
+
+
+def _warm_worker() -> None:
+    """A sweep worker's start: the imports a case needs (slswf, matplotlib, scipy, LAMMPS' module),
+    done while the parent pours the bed rather than after it. An idle worker ignores Ctrl-C: the
+    sweep's process takes it and stops the pool (a worker waiting for work would die of it with
+    a traceback on the terminal)."""
+    global _IN_WORKER
+    _IN_WORKER = True
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    from . import report  # noqa: F401  (matplotlib, pandas)
+    from .engines.lammps.mpi import ensure_mpi_loaded
+
+    ensure_mpi_loaded()
+    import lammps  # noqa: F401
+
+
+def _ready() -> None:
+    """A task that only makes the pool start a worker (whose initializer is `_warm_worker`)."""
 
 
 def _table_and_figures(out: Path, points: list[Point], scenes: list[scene_mod.Scene], pool: ProcessPoolExecutor | None = None) -> pd.DataFrame:

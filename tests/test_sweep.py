@@ -151,3 +151,42 @@ def test_sweep_killed_mid_run_then_rerun_completes(tmp_path):
     assert len(table) == 4 and (table["status"] == "ok").all()
     for name, stamp in done.items():  # finished cases were not rerun
         assert (tmp_path / name / "summary.json").stat().st_mtime_ns == stamp
+
+
+def test_a_parallel_sweeps_workers_start_before_its_bed_is_poured(tmp_path, monkeypatch):
+    """The workers' imports overlap the pour: both worker processes exist when the bed is built,
+    and they ignore Ctrl-C while idle (the sweep's process takes it)."""
+    import multiprocessing
+    import signal
+
+    seen = []
+    real = sweep_mod.build_bed
+
+    def build_bed(s, progress=False):
+        seen.append(len(multiprocessing.active_children()))
+        return real(s, progress=progress)
+
+    monkeypatch.setattr(sweep_mod, "build_bed", build_bed)
+    table = run_sweep(tmp_path, jobs=2)
+    assert (table["status"] == "ok").all() and seen == [2]
+    from concurrent.futures import ProcessPoolExecutor
+    with ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn"), initializer=sweep_mod._warm_worker) as pool:
+        assert pool.submit(signal.getsignal, signal.SIGINT).result() == signal.SIG_IGN
+
+
+def test_a_case_in_a_worker_takes_ctrl_c_again(tmp_path, monkeypatch):
+    """Within a case a worker takes Ctrl-C (KeyboardInterrupt) as the sweep's own process does;
+    after it, idle, it ignores it again."""
+    import signal
+
+    during = []
+    monkeypatch.setattr(sweep_mod, "_IN_WORKER", True)
+    monkeypatch.setattr(sweep_mod.case, "run", lambda *a, **k: during.append(signal.getsignal(signal.SIGINT)) or {"status": "ok"})
+    monkeypatch.setattr(sweep_mod.bed_mod, "load", lambda folder: None)
+    old = signal.getsignal(signal.SIGINT)
+    try:
+        monkeypatch.setattr(sweep_mod.scene_mod, "from_dict", lambda d: None)
+        assert sweep_mod._run_one({}, str(tmp_path), str(tmp_path / "case")) == {"status": "ok"}
+        assert during == [signal.default_int_handler] and signal.getsignal(signal.SIGINT) == signal.SIG_IGN
+    finally:
+        signal.signal(signal.SIGINT, old)
