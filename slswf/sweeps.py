@@ -8,6 +8,7 @@ import os
 import re
 import signal
 import sys
+import threading
 import tomllib
 from concurrent.futures import BrokenExecutor, ProcessPoolExecutor, as_completed
 from contextlib import contextmanager
@@ -27,7 +28,7 @@ from .core.errors import Interrupted, SceneError
 from .core.progress import bar as progress_bar
 from .core.paths import check_path
 from .effects import REGISTRY
-from .engines import build_bed
+from .engines import build_bed, preload_lammps
 from .stability import check_scene
 
 SWEEP_COLUMNS = ["power_W", "speed_m_s", "status", "peak_temperature_K", "peak_temperature_C", "fused_particles",
@@ -197,22 +198,29 @@ def _run(out: Path, points: list[Point], scenes: list[scene_mod.Scene], jobs: in
         return _table_and_figures(out, points, scenes)
     with _workers_without_the_main_script(), ProcessPoolExecutor(max_workers=jobs, mp_context=get_context("spawn"),
                                                                  initializer=_warm_worker) as pool:
-        for _ in range(jobs):  # start every worker now: their imports (2 s each) overlap the pour below
-            pool.submit(_ready)
-        beds, todo = _beds_and_folders(out, scenes, pending, progress)
-        bar = progress_bar(len(points), "sweep", "case", enabled=progress, initial=len(points) - len(todo))
-        futs = {pool.submit(_run_one, s.to_dict(), str(beds[bed_mod.bed_key(s)].folder), str(folder)): folder for p, s, folder in todo}
-        for fut in as_completed(futs):
-            try:
-                fut.result()
-            except Interrupted:  # a signal: the case wrote its folder; stop the sweep (a rerun continues)
-                pool.shutdown(wait=True, cancel_futures=True)
-                raise
-            except Exception as e:  # a crashed worker still leaves a failed record
-                write_json(futs[fut] / "summary.json", failed_summary(f"{type(e).__name__}: {e}"))
-            bar.update(1)
-        bar.close()
-        return _table_and_figures(out, points, scenes, pool)
+        try:
+            for _ in range(jobs):  # start every worker now: their imports (2 s each) overlap the pour below
+                pool.submit(_ready)
+            beds, todo = _beds_and_folders(out, scenes, pending, progress)
+            bar = progress_bar(len(points), "sweep", "case", enabled=progress, initial=len(points) - len(todo))
+            futs = {pool.submit(_run_one, s.to_dict(), str(beds[bed_mod.bed_key(s)].folder), str(folder)): folder
+                    for p, s, folder in todo}
+            for fut in as_completed(futs):
+                try:
+                    fut.result()
+                except Interrupted:  # a signal: the case wrote its folder; stop the sweep (a rerun continues)
+                    pool.shutdown(wait=True, cancel_futures=True)
+                    raise
+                except Exception as e:  # a crashed worker still leaves a failed record
+                    write_json(futs[fut] / "summary.json", failed_summary(f"{type(e).__name__}: {e}"))
+                bar.update(1)
+            bar.close()
+            return _table_and_figures(out, points, scenes, pool)
+        except KeyboardInterrupt:  # the sweep's own, or one a worker's case sent back
+            with _no_second_interrupt():  # the terminal's Ctrl-C reaches every process: it comes more than once
+                _stop_workers(pool)
+                pool.shutdown(wait=True)
+            raise
 
 
 def _beds_and_folders(out: Path, scenes: list[scene_mod.Scene], pending: list[tuple[Point, scene_mod.Scene]],
@@ -230,6 +238,30 @@ def _beds_and_folders(out: Path, scenes: list[scene_mod.Scene], pending: list[tu
     return beds, todo
 
 
+@contextmanager
+def _no_second_interrupt() -> Iterator[None]:
+    """SIGINT ignored meanwhile (in the main thread, where Python takes signals)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
+def _stop_workers(pool: ProcessPoolExecutor) -> None:
+    """Ctrl-C in the sweep: no further case starts, and each worker gets SIGTERM, on which a case
+    that is running writes a checkpoint at its next output and stops (a rerun goes on from it) and
+    an idle worker exits. The pool's exit then waits for them."""
+    procs = list((getattr(pool, "_processes", None) or {}).values())  # no public list; gone after shutdown
+    pool.shutdown(wait=False, cancel_futures=True)
+    for proc in procs:
+        if proc.is_alive():
+            proc.terminate()
+
+
 def _warm_worker() -> None:
     """A sweep worker's start: the imports a case needs (slswf, matplotlib, scipy, LAMMPS' module),
     done while the parent pours the bed rather than after it. An idle worker ignores Ctrl-C: the
@@ -238,11 +270,7 @@ def _warm_worker() -> None:
     global _IN_WORKER
     _IN_WORKER = True
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    from . import report  # noqa: F401  (matplotlib, pandas)
-    from .engines.lammps.mpi import ensure_mpi_loaded
-
-    ensure_mpi_loaded()
-    import lammps  # noqa: F401
+    preload_lammps()  # slswf, matplotlib and scipy came with this module's imports
 
 
 def _ready() -> None:

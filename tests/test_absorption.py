@@ -221,8 +221,8 @@ def test_surface_split_of_a_separable_beam_is_the_pixel_sum(poured):
 
 
 def test_a_window_over_gaps_only_reflects_nothing():
-    """Only the plate under the beam: nothing absorbed, all transmitted, reflected exactly 0 (the
-    window's total less the gaps must not round below zero)."""
+    """Only the plate under the beam: nothing absorbed, all transmitted (the window's total less
+    no lit run), reflected exactly 0, not a rounding of two sums."""
     owner = np.full((40, 30), -1, dtype=np.int64)
     owner[:5, :5] = 0  # one particle in a corner, outside the window below
     surf = SurfaceExposure(owner, A, 1)

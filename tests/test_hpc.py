@@ -194,6 +194,45 @@ def test_two_ranks_give_the_result_of_one(tmp_path):
     assert (tb["peak_temperature_K"] - ta["peak_temperature_K"]).abs().max() < 1e-9 * ta["peak_temperature_K"].max()
 
 
+FAIL_ON_RANK_1 = """
+import os, runpy, sys
+from slswf.effects.convection import Convection
+real = Convection.law
+def law(self, model):
+    rate, calls = real(self, model), [0]
+    def failing(s):
+        calls[0] += 1
+        if calls[0] > 5 and os.environ.get("PMI_RANK") == "1":
+            raise ZeroDivisionError("a law's bug on rank 1")
+        return rate(s)
+    return failing
+Convection.law = law
+sys.argv = ["slswf.hpc.task", sys.argv[1]]
+runpy.run_module("slswf.hpc.task", run_name="__main__")
+"""
+
+
+def test_an_error_in_a_law_on_one_rank_fails_the_case_on_every_rank(tmp_path):
+    """A law that raises on rank 1 only: both ranks stop at the same step (neither waits for the
+    other for ever) and the case fails, named, instead of finishing with rank 1's heat skipped."""
+    from slswf.engines import mpiexec_path
+
+    if mpiexec_path() is None:
+        pytest.skip("mpiexec of the mpich wheel not found")
+    res = CliRunner().invoke(main, ["run", "--quiet", "--out", str(tmp_path / "one"), *SMALL])
+    assert res.exit_code == 0, res.output + res.stderr
+    two = tmp_path / "two"
+    shutil.copytree(tmp_path / "one", two)
+    (two / "summary.json").unlink()
+    (tmp_path / "fail.py").write_text(FAIL_ON_RANK_1)
+    proc = subprocess.run([str(mpiexec_path()), "-n", "2", sys.executable, str(tmp_path / "fail.py"), str(two)],
+                          capture_output=True, text=True, timeout=300)
+    summary = json.loads((two / "summary.json").read_text())
+    assert summary["status"] == "failed", summary
+    assert "per-step callback failed" in summary["error"], summary["error"]
+    assert "MPI rank 1: slswf's per-step callback failed" in proc.stderr and "ZeroDivisionError: a law's bug on rank 1" in proc.stderr
+
+
 @needs_slurm
 @pytest.mark.slow
 def test_real_slurm_case_on_two_ranks(tmp_path):

@@ -254,3 +254,52 @@ def test_relative_density_sums_the_same_cells_as_their_convex_hulls():
         cells += ConvexHull(v).volume
         n += 1
     assert used == n > 5 and frac == pytest.approx(n * 4.0 / 3.0 * math.pi * 5e-5 ** 3 / cells, rel=1e-12)
+
+
+def _failing_law(monkeypatch, error: BaseException, after: int, rank: str | None = None):
+    """The convection law raises `error` from its (after + 1)-th call on (on `rank` only, by the
+    launcher's PMI_RANK)."""
+    import os
+
+    from slswf.effects.convection import Convection
+
+    real = Convection.law
+
+    def law(self, model):
+        rate, calls = real(self, model), [0]
+
+        def failing(s):
+            calls[0] += 1
+            if calls[0] > after and (rank is None or os.environ.get("PMI_RANK", "0") == rank):
+                raise error
+            return rate(s)
+
+        return failing
+
+    monkeypatch.setattr(Convection, "law", law)
+
+
+def test_an_error_in_a_law_fails_the_case_instead_of_being_skipped(hand_bed, tmp_path, monkeypatch):
+    """ctypes prints an exception raised in LAMMPS' callback and lets the run go on: a law that
+    raises must fail the case, named, and stop LAMMPS at that step, not be skipped every step."""
+    bed = hand_bed([[0.2e-3, 0.2e-3, 0.1e-3], [0.2e-3 + 2 * R - 1e-6, 0.2e-3, 0.1e-3]], [R, R])
+    s = tiny_scene(["conduction", "convection"], numerics={"cooldown": 1.0, "output_interval": 1.0})
+    _failing_law(monkeypatch, ZeroDivisionError("a law's bug"), after=3)
+    model, ts = case.prepare(s, bed=bed)
+    assert ts.steps_per_output > 10
+    summary = case.run(s, tmp_path / "case", bed=bed, prepared=(model, ts))
+    assert summary["status"] == "failed"
+    assert "per-step callback failed" in summary["error"] and "ZeroDivisionError: a law's bug" in summary["error"]
+    assert "test_physics_exact.py" in summary["error"]  # where it came from
+    loops = re.findall(r"Loop time of \S+ on \d+ procs for (\d+) steps", (tmp_path / "case" / "log.lammps").read_text())
+    assert len(loops) == 1 and int(loops[0]) < ts.steps_per_output, loops
+
+
+def test_ctrl_c_inside_the_callback_stops_the_run(hand_bed, tmp_path, monkeypatch):
+    """A Ctrl-C lands, as a rule, inside the per-step callback (the run spends its time there): it
+    must stop the run and reach the caller as KeyboardInterrupt, not be printed and lost."""
+    bed = hand_bed([[0.2e-3, 0.2e-3, 0.1e-3], [0.2e-3 + 2 * R - 1e-6, 0.2e-3, 0.1e-3]], [R, R])
+    s = tiny_scene(["conduction", "convection"], numerics={"cooldown": 1.0})
+    _failing_law(monkeypatch, KeyboardInterrupt(), after=3)
+    with pytest.raises(KeyboardInterrupt):
+        case.run(s, tmp_path / "case", bed=bed)

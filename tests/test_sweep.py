@@ -190,3 +190,36 @@ def test_a_case_in_a_worker_takes_ctrl_c_again(tmp_path, monkeypatch):
         assert during == [signal.default_int_handler] and signal.getsignal(signal.SIGINT) == signal.SIG_IGN
     finally:
         signal.signal(signal.SIGINT, old)
+
+
+@pytest.mark.slow
+def test_ctrl_c_stops_a_parallel_sweep(tmp_path):
+    """Ctrl-C (SIGINT to the terminal's process group) on a two-process sweep: no further case
+    starts, the running ones stop, and the command exits promptly, no worker left behind."""
+    import os
+    import shutil
+    import signal
+    import subprocess
+    import sys
+    import time
+    from pathlib import Path
+
+    slswf = shutil.which("slswf", path=str(Path(sys.executable).parent)) or "slswf"
+    base = [b for b in BASE if not b.startswith("numerics.cooldown")] + ["numerics.cooldown=0.05"]  # cases of several s
+    args = [slswf, "sweep", "--quiet", "--jobs", "2", "--out", str(tmp_path), "--power", "2,3,4,5", "--speed", "0.5,1",
+            *sum((["--set", b] for b in base), [])]
+    proc = subprocess.Popen(args, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, start_new_session=True)
+    t0 = time.time()
+    while time.time() - t0 < 300 and not list(tmp_path.glob("*/log.lammps")):
+        time.sleep(0.05)
+    time.sleep(1.0)  # both workers in a LAMMPS run
+    os.killpg(proc.pid, signal.SIGINT)
+    t1 = time.time()
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode != 0 and time.time() - t1 < 60, err.decode()[-2000:]
+    assert "Traceback" not in err.decode(), err.decode()[-2000:]
+    assert len(list(tmp_path.glob("*/summary.json"))) < 8
+    t2 = time.time()  # multiprocessing's resource tracker exits a moment after the sweep
+    while (alive := subprocess.run(["pgrep", "-g", str(proc.pid)], capture_output=True, text=True).stdout.split()) and time.time() - t2 < 10:
+        time.sleep(0.1)
+    assert not alive, f"processes left in the sweep's group: {alive}"

@@ -8,7 +8,7 @@ from .base import Engine, Final, Segment, refuse_unsupported
 from .checkpoint import FOLDER as CHECKPOINT_FOLDER, load as load_checkpoint, remove as remove_checkpoint, run_key, stop_signals
 from .driver import run as run_engine
 from .lammps.engine import LammpsEngine
-from .lammps.mpi import mpi_rank, mpiexec_path, world_size
+from .lammps.mpi import mpi_rank, mpiexec_path, preload as preload_lammps, world_size
 from .lammps.pour import build as build_bed  # beds are poured with LAMMPS, whichever engine runs the case
 from .lammps.recoat import speed_limit as spread_speed_limit, spread as spread_layer  # and layers spread by a blade in LAMMPS
 from .liggghts import LiggghtsEngine
@@ -24,4 +24,4 @@ def engine_class(name: str) -> type[Engine]:
         raise SceneError("--engine", f"unknown engine {name!r} (known: {', '.join(ENGINES)})") from None
 
 
-__all__ = ["CHECKPOINT_FOLDER", "load_checkpoint", "remove_checkpoint", "run_key", "stop_signals", "ENGINES", "Engine", "Final", "Segment", "build_bed", "spread_layer", "spread_speed_limit", "engine_class", "run_engine", "mpi_rank", "world_size", "mpiexec_path", "refuse_unsupported"]
+__all__ = ["CHECKPOINT_FOLDER", "load_checkpoint", "remove_checkpoint", "run_key", "stop_signals", "ENGINES", "Engine", "Final", "Segment", "build_bed", "spread_layer", "spread_speed_limit", "engine_class", "run_engine", "mpi_rank", "world_size", "mpiexec_path", "preload_lammps", "refuse_unsupported"]

@@ -13,6 +13,8 @@ term accumulates. Bookkeeping lives in per-atom properties, so LAMMPS reduces it
 carries it with atoms that move."""
 from __future__ import annotations
 
+import sys
+import traceback
 from contextlib import ExitStack
 from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
@@ -29,9 +31,10 @@ from ...model import Model
 from ...stability import Timestep
 from ..base import Final, Segment
 from ..records import Guard, Tracker, fused_times, initial_segment
-from .mpi import all_agree, all_sum, barrier, mpi_rank, new_lammps, working_directory, world_size
+from .mpi import all_agree, all_min, all_sum, barrier, mpi_rank, new_lammps, working_directory, world_size
 
 TRACKED = ("tpeak", "tpeak_time", "tfused", "bad", "stored")  # slswf's own per-atom properties (run.lmp)
+STOP_ERROR, STOP_FLAGGED, GO = 0, 1, 2  # a step's outcome on a rank; the ranks take the smallest
 
 
 class LammpsEngine:
@@ -65,7 +68,10 @@ class LammpsEngine:
         self._stack = ExitStack()
         self._last_step = 0
         self._views: tuple | None = None
-        self._flagged = False  # the guard flagged a particle of this rank (its codes are in d_bad)
+        self._flagged = False  # the guard flagged a particle (on some rank: its codes are in d_bad)
+        self._error: BaseException | None = None  # the first exception raised in this rank's callback
+        self._agreed = 0  # the last step whose outcome this rank has agreed with the others
+        self._cfunc = None  # the ctypes function LAMMPS calls every step
         self._lammps_version: str | None = None
 
     @classmethod
@@ -105,7 +111,7 @@ class LammpsEngine:
 
     # -- the per-step callback ---------------------------------------------------------------------
 
-    def _state(self, nlocal: int, tag) -> StepState:
+    def _state(self, nlocal: int) -> StepState:
         """This rank's state. On a frozen bed no atom changes rank and LAMMPS reallocates no
         per-atom array within a run, so the views and rows are kept, checked every step against
         the heat-flow array's address and the atom count; when atoms move they are taken anew."""
@@ -114,6 +120,7 @@ class LammpsEngine:
         nall = nlocal + (self.lmp.extract_setting("nghost") if self.reach else 0)
         key = (nlocal, nall, hf.ctypes.data)
         if self._views is None or self.moving or self._views[0] != key:
+            tag = ex("id")
             rows = np.asarray(tag[:nlocal], dtype=np.int64) - 1
             props = {p: ex(f"d_{p}")[:nlocal] for p in self.props}
             xyz = ex("x")[:nlocal] if self.moving else None
@@ -124,8 +131,31 @@ class LammpsEngine:
         return StepState(rows=rows, temperature=temp, heatflow=hf_local, t=0.0, t_mid=0.0, dt=self.ts.dt, mass=mass, xyz=xyz,
                          props=props, reach_rows=reach_rows, reach_temperature=reach_temp)
 
-    def _callback(self, caller, step, nlocal, tag, x, f):
-        s = self._state(nlocal, tag)
+    def _register_callback(self) -> None:
+        """fix slswf's per-step call, registered with LAMMPS' library directly: the lammps module's
+        own wrapper makes numpy arrays of the ids, positions and forces every step (which the
+        callback does not use) before any code of ours could catch an exception raised there."""
+        self._cfunc = self.lmp.FIX_EXTERNAL_CALLBACK_FUNC(self._callback)  # kept: LAMMPS holds only its pointer
+        self.lmp.lib.lammps_set_fix_external_callback(self.lmp.lmp, b"slswf", self._cfunc, None)
+
+    def _callback(self, caller, step, nlocal, tag_ptr, x_ptr, f_ptr):
+        """fix external's call, every step. ctypes prints an exception raised in a callback and lets
+        LAMMPS go on, so a law's error would be skipped at every step and the run marked ok, and a
+        Ctrl-C lost: the first one is kept, the run stopped, and `advance` raises it."""
+        try:
+            self._step(step, nlocal)
+        except BaseException as e:
+            if self._error is None:
+                self._error = e
+            if self.ranks > 1:  # every rank must stop at the same step, or one waits for the others for ever
+                if step <= self._agreed:
+                    return  # this step's outcome is agreed: the next step's agreement stops every rank
+                self._agreed = step  # a real step whose agreement is still to come: take part, and stop
+                all_min(STOP_ERROR)
+            self.lmp.force_timeout()
+
+    def _step(self, step: int, nlocal: int) -> None:
+        s = self._state(nlocal)
         s.t = (step - 1) * self.ts.dt  # T now: the start of the step being integrated
         s.t_mid = (step - 0.5) * self.ts.dt
         # the callback also fires during each segment's setup, where no integration follows:
@@ -134,12 +164,15 @@ class LammpsEngine:
         if fresh:
             self._last_step = step
             p = s.props
-            bad = self.guard.flag(s.temperature, p["bad"])
+            mine = STOP_ERROR if self._error is not None else STOP_FLAGGED if self.guard.flag(s.temperature, p["bad"]) else GO
             if self.ranks > 1:  # every rank stops at the same step, or the others wait for it
-                bad = not all_agree(not bad)
-            if bad:
-                self._flagged = True
+                self._agreed = step
+                mine = all_min(mine)
+            if mine != GO:
+                self._flagged |= mine == STOP_FLAGGED
                 self.lmp.force_timeout()  # the run loop stops after this step (a soft stop)
+                if mine == STOP_ERROR:
+                    return
             self.tracker.observe(s.temperature, s.t, p["tpeak"], p["tpeak_time"], p["tfused"])
         for law, term, native in self.laws:
             q = law(s)
@@ -168,7 +201,7 @@ class LammpsEngine:
                            data_box(model.scene.bed.length, model.scene.bed.width, b.xyz, b.radius), style=model.atom_style)
         self.lmp.commands_string(deck)
         self._initialise()
-        self.lmp.set_fix_external_callback("slswf", self._callback)
+        self._register_callback()
         self.n_total = self.lmp.get_natoms()
         return initial_segment(model)
 
@@ -176,7 +209,7 @@ class LammpsEngine:
         """Continue from the checkpoint in `folder/name` (its restart file and `state`, which
         `checkpoint` returned): the per-atom state comes from the restart, the deck defines the
         rest again; the dump keeps its frames before the checkpoint and appends."""
-        self.step = self._last_step = int(state["step"])
+        self.step = self._last_step = self._agreed = int(state["step"])
         # the checkpoint holds the totals: rank 0 carries them on, the other ranks' shares start at 0
         self.side = {k: float(v) if self.rank == 0 else 0.0 for k, v in state["side"].items()}
         self._open(folder, log="none")
@@ -189,7 +222,7 @@ class LammpsEngine:
         if int(self.lmp.extract_global("ntimestep")) != self.step:
             raise RunError(f"the checkpoint's restart file is at step {self.lmp.extract_global('ntimestep')}, its state at "
                            f"step {self.step}: remove {name}/ and run the case again")
-        self.lmp.set_fix_external_callback("slswf", self._callback)
+        self._register_callback()
         self.n_total = self.lmp.get_natoms()
         if self.n_total != state["atoms"]:
             raise RunError(f"the checkpoint's restart file holds {self.n_total} atoms, its state {state['atoms']}")
@@ -243,10 +276,28 @@ class LammpsEngine:
         except Exception as e:  # LAMMPS errors: lost atoms, bad input it found itself
             raise RunError(f"LAMMPS stopped: {str(e).splitlines()[0]}") from None
         self.step += steps
+        self._raise_callback_error()
         self._check()
         if lmp.get_natoms() != self.n_total:
             raise RunError(f"lost atoms: {self.n_total - lmp.get_natoms()} of {self.n_total} left the box")
         return self._segment()
+
+    def _raise_callback_error(self) -> None:
+        """Raise what the per-step callback raised, on any rank (collective): a Ctrl-C as it came, any
+        other error as a RunError naming it and where it came from."""
+        if all_agree(self._error is None):
+            return
+        e = self._error
+        if isinstance(e, KeyboardInterrupt):
+            raise e
+        if e is None:
+            raise RunError("slswf's per-step callback failed on another MPI rank (its error is in that rank's output)")
+        where = traceback.extract_tb(e.__traceback__)[-1] if e.__traceback__ is not None else None
+        at = f" ({Path(where.filename).name}:{where.lineno}, in {where.name})" if where else ""
+        message = f"slswf's per-step callback failed near t = {self._last_step * self.ts.dt:.6g} s: {type(e).__name__}: {e}{at}"
+        if self.ranks > 1:  # rank 0 writes the summary, which names only its own error: this rank's in the log
+            print(f"MPI rank {self.rank}: {message}", file=sys.stderr, flush=True)
+        raise RunError(message) from e
 
     def _check(self) -> None:
         """Raise the guard's error if any particle was flagged (collective: every rank takes part)."""
@@ -259,7 +310,7 @@ class LammpsEngine:
         lmp, model = self.lmp, self.model
         nlocal = lmp.extract_setting("nlocal")
         self._views = None
-        s = self._state(nlocal, lmp.numpy.extract_atom("id"))
+        s = self._state(nlocal)
         s.t = self.step * self.ts.dt
         if self.storage is not None:
             s.props["stored"][:] = self.storage.stored(s)
@@ -279,7 +330,7 @@ class LammpsEngine:
         # the last temperatures are seen by no further callback
         nlocal = lmp.extract_setting("nlocal")
         self._views = None
-        s = self._state(nlocal, lmp.numpy.extract_atom("id"))
+        s = self._state(nlocal)
         p = s.props
         self._flagged |= self.guard.flag(s.temperature, p["bad"])
         self.tracker.observe(s.temperature, self.step * self.ts.dt, p["tpeak"], p["tpeak_time"], p["tfused"])

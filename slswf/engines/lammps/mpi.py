@@ -49,6 +49,13 @@ def new_lammps(extra_args: list[str] | None = None, log: str = "none"):
     return lammps.lammps(cmdargs=args)
 
 
+def preload() -> None:
+    """Load libmpi and the `lammps` module now, in a process that will run cases later (a sweep's
+    worker, while the sweep pours its bed)."""
+    ensure_mpi_loaded()
+    import lammps  # noqa: F401  (after libmpi, as in new_lammps)
+
+
 def mpiexec_path() -> Path | None:
     for d in candidate_dirs():
         p = d.parent / "bin" / "mpiexec"
@@ -100,13 +107,19 @@ def all_agree(ok: bool) -> bool:
     """True on every rank when every rank says ok (MPI_Allreduce of MIN): a decision one rank
     takes before LAMMPS starts (e.g. refusing the output folder) must stop every rank, or the
     others wait for it for ever. On one process: `ok` itself."""
+    return all_min(1 if ok else 0) == 1
+
+
+def all_min(value: int) -> int:
+    """The smallest of every rank's `value` (MPI_Allreduce of MIN; collective). On one process:
+    `value` itself."""
     if world_size() <= 1:
-        return ok
+        return value
     lib = _mpi()
-    mine, everyone = ctypes.c_int(1 if ok else 0), ctypes.c_int(0)
+    mine, everyone = ctypes.c_int(value), ctypes.c_int(0)
     lib.MPI_Allreduce(ctypes.byref(mine), ctypes.byref(everyone), 1, ctypes.c_int(_MPICH_INT), ctypes.c_int(_MPICH_MIN),
                       ctypes.c_int(_MPICH_COMM_WORLD))
-    return bool(everyone.value)
+    return int(everyone.value)
 
 
 def all_sum(values: list[float]) -> list[float]:
