@@ -143,6 +143,8 @@ class LammpsEngine:
         LAMMPS go on, so a law's error would be skipped at every step and the run marked ok, and a
         Ctrl-C lost: the first one is kept, the run stopped, and `advance` raises it."""
         try:
+            if step == 0 and nlocal and f_ptr:  # the force array LAMMPS adds at step 0 (napply): never set, so zero it
+                np.ctypeslib.as_array(f_ptr[0], shape=(nlocal * 3,))[:] = 0.0
             self._step(step, nlocal)
         except BaseException as e:
             if self._error is None:
