@@ -284,3 +284,50 @@ def test_the_checkpoint_signal_comes_ahead_of_the_time_limit_by_at_most_a_quarte
         [1800, 330, 3600, 86400, 93780, 176523]
     assert [slurm.signal_lead_s(t) for t in ("1", "05:30", "30", "1-00")] == [15, 82, 120, 120]
     assert "#SBATCH --signal=B:USR1@15" in slurm.batch_script(Path("/b"), "x", [0], slurm.SlurmOptions(time="1"))
+
+
+def test_two_ranks_killed_mid_run_resume_to_the_result_of_one(tmp_path):
+    """On two ranks the beam's side records are each rank's share: a checkpoint holds their totals
+    and a resumed run carries them on once (rank 0), not once per rank. Killed (kill -9) after
+    its 12th checkpoint and run again on two ranks, the case gives one rank's uninterrupted result."""
+    import signal
+    import tomllib
+
+    import tomli_w
+
+    from slswf.engines import mpiexec_path
+
+    if mpiexec_path() is None:
+        pytest.skip("mpiexec of the mpich wheel not found")
+    small = [*SMALL[:-1], "numerics.cooldown=1e-2"]
+    res = CliRunner().invoke(main, ["run", "--quiet", "--out", str(tmp_path / "one"), *small])
+    assert res.exit_code == 0, res.output + res.stderr
+    two = tmp_path / "two"
+    shutil.copytree(tmp_path / "one", two)
+    (two / "summary.json").unlink()
+    scene = tomllib.loads((two / "scene.toml").read_text())
+    scene.setdefault("numerics", {})["checkpoint_interval"] = 0.0  # a checkpoint at every output
+    (two / "scene.toml").write_text(tomli_w.dumps(scene))
+    cmd = [str(mpiexec_path()), "-n", "2", sys.executable, "-m", "slswf.hpc.task", str(two)]
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, start_new_session=True)
+    state, t0 = two / "checkpoint" / "state.json", time.time()
+    while proc.poll() is None and time.time() - t0 < 300:
+        try:
+            if json.loads(state.read_text())["segment"] >= 12:
+                break
+        except (OSError, ValueError, KeyError):
+            pass
+        time.sleep(0.001)
+    assert proc.poll() is None, "the run ended before its 12th checkpoint"
+    os.killpg(proc.pid, signal.SIGKILL)
+    proc.wait(timeout=60)
+    assert not (two / "summary.json").exists()
+    rerun = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
+    assert rerun.returncode == 0, rerun.stdout + rerun.stderr
+    a = json.loads((tmp_path / "one" / "summary.json").read_text())
+    b = json.loads((two / "summary.json").read_text())
+    assert b["status"] == "ok" and b["ranks"] == 2 and json.loads((two / "run.json").read_text())["resumed_from_step"] > 0
+    scale = a["energy"]["laser_absorbed_J"]
+    for term in ("laser_absorbed_J", "laser_transmitted_J", "laser_reflected_J", "laser_outside_J", "stored_J"):
+        assert b["energy"][term] == pytest.approx(a["energy"][term], rel=1e-9, abs=1e-12 * scale), term
+    assert b["peak_temperature_K"] == pytest.approx(a["peak_temperature_K"], rel=1e-9)
