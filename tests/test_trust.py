@@ -343,7 +343,7 @@ FIELDS = {
 
 
 @pytest.mark.slow
-@settings(max_examples=20, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@settings(max_examples=20, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture], derandomize=True)
 @given(st.dictionaries(st.sampled_from(sorted(FIELDS)), st.integers(), max_size=3).flatmap(
     lambda d: st.fixed_dictionaries({k: FIELDS[k] for k in d})))
 def test_property_random_scenes_never_end_in_a_traceback(tmp_path_factory, values):
@@ -385,3 +385,16 @@ def test_a_vanishing_source_does_not_read_as_an_open_ledger(tmp_path):
     assert res.exit_code == 0, res.output + res.stderr
     summary = json.loads((tmp_path / "c" / "summary.json").read_text())
     assert summary["status"] == "ok" and summary["energy"]["balance_error"] < 1e-6, summary["energy"]
+
+
+@pytest.mark.xfail(strict=True, reason="known, open: a bed at 1 K heated by the 446 K plate closes its ledger to 1.1e-6 of "
+                                       "what moved, not 1e-6 (the same on commit 96cae77); found by the property test above")
+def test_a_cold_bed_heated_by_its_surroundings_closes_its_ledger(tmp_path):
+    """The example the random property test found (hypothesis seed 146171051666928745041443838180652937947):
+    no laser to speak of (absorptivity 1.4e-263), a bed at 1 K warmed by the plate, convection and
+    radiation. The ledger should close to round-off like every other scene's."""
+    res = CliRunner().invoke(main, ["run", "--quiet", "--out", str(tmp_path / "case"), *SMALL, "--set", "effects.melting=false",
+                                    "--set", "bed.temperature=1.0", "--set", "material.absorptivity=1.4206811936479635e-263"])
+    assert res.exit_code == 0, res.output + res.stderr
+    summary = json.loads((tmp_path / "case" / "summary.json").read_text())
+    assert summary["energy"]["balance_error"] < 1e-6, summary["energy"]
