@@ -89,9 +89,11 @@ def run(scene: SceneLike = None, out: str | Path | None = None, *, overrides: Ov
 
 def sweep(scene: SceneLike = None, power: Sequence[float] | None = None, speed: Sequence[float] | None = None,
           grid: Mapping[str, Sequence[Any]] | None = None, out: str | Path | None = None, *, overrides: Overrides = None,
-          jobs: int | None = None, force: bool = False, progress: bool = True) -> Sweep:
+          jobs: int | None = None, force: bool = False, progress: bool = True, all_case_figures: bool = False) -> Sweep:
     """Run the grid power (W) x speed (m/s) x grid {"key.path": values} into `out` [default:
-    sweeps/<scene name>], the cases in parallel over `jobs` processes [default: the cores].
+    sweeps/<scene name>], the cases in parallel over `jobs` processes [default: the cores]. A case
+    folder gets the figures no sweep figure shows for every case (its temperature field, its
+    effects' figures), or all of its own with all_case_figures=True.
 
     Every grid point is validated before any case runs (SceneError). Rerunning into the same
     folder skips finished cases (force=True reruns them). A failed case is a row with status
@@ -106,7 +108,7 @@ def sweep(scene: SceneLike = None, power: Sequence[float] | None = None, speed: 
     raw = _tables(scene, overrides)
     scenes = sweep_mod.resolve_tables(raw, points)
     folder = Path(out) if out is not None else Path("sweeps") / scenes[0].name
-    sweep_mod.run(None, folder, points, scenes, jobs=jobs, force=force, progress=progress)
+    sweep_mod.run(None, folder, points, scenes, jobs=jobs, force=force, progress=progress, all_case_figures=all_case_figures)
     return Sweep(folder)
 
 

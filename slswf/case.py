@@ -54,10 +54,12 @@ def prepare(scene: Scene, bed: bed_mod.BedData | None = None, progress: bool = F
 
 
 def run(scene: Scene, out: Path, bed: bed_mod.BedData | None = None, progress: bool = False,
-        prepared: tuple[Model, Timestep] | None = None, engine: str = "lammps") -> dict:
+        prepared: tuple[Model, Timestep] | None = None, engine: str = "lammps",
+        skip_figures: frozenset[str] = frozenset()) -> dict:
     """Run a case into `out` and return its summary. Bad input raises SceneError before `out` exists
     or is touched; a failed run leaves a summary with status "failed". Under MPI every rank calls
-    this; rank 0 alone writes files. A build of several layers (layers.count > 1) runs one case
+    this; rank 0 alone writes files. `skip_figures`: figures of the case's not to draw (a sweep's
+    own figures show them for every case). A build of several layers (layers.count > 1) runs one case
     per layer (slswf/layered.py)."""
     if scene.layers.count > 1:
         if prepared is not None:
@@ -81,7 +83,7 @@ def run(scene: Scene, out: Path, bed: bed_mod.BedData | None = None, progress: b
             raise SceneError("--out", f"rank 0 refused {out} (its message says why)")
         resume = _resumable(out, key, eng)
         eng.barrier()  # rank 0 clears the folder
-        return _run(scene, out, model, ts, eng, engine, progress, key, resume)
+        return _run(scene, out, model, ts, eng, engine, progress, key, resume, skip_figures)
     with ExitStack() as held:
         refusal: SceneError | None = None
         try:
@@ -109,7 +111,7 @@ def run(scene: Scene, out: Path, bed: bed_mod.BedData | None = None, progress: b
         if model.bed.folder is not None and resume is None:
             bed_mod.copy_into(model.bed, out)
         eng.barrier()
-        return _run(scene, out, model, ts, eng, engine, progress, key, resume)
+        return _run(scene, out, model, ts, eng, engine, progress, key, resume, skip_figures)
 
 
 def _resumable(out: Path, key: str, eng: Engine) -> dict | None:
@@ -121,7 +123,7 @@ def _resumable(out: Path, key: str, eng: Engine) -> dict | None:
 
 
 def _run(scene: Scene, out: Path, model: Model, ts: Timestep, eng: Engine, engine: str, progress: bool,
-         key: str = "", resume: dict | None = None) -> dict:
+         key: str = "", resume: dict | None = None, skip_figures: frozenset[str] = frozenset()) -> dict:
     """The run and its analysis, with SIGUSR1/SIGTERM recorded rather than fatal: in the engine they
     checkpoint and stop it; after it they let the case finish. Either way the case folder is
     written whole, then Interrupted tells the caller to stop. A checkpoint survives only an
@@ -138,7 +140,7 @@ def _run(scene: Scene, out: Path, model: Model, ts: Timestep, eng: Engine, engin
                 summary = {"status": "worker", "rank": info["rank"]}
             else:
                 write_json(out / "run.json", {**info, "engine": engine, "limits": [l.__dict__ for l in ts.limits]})
-                summary = summarise(out, info, model, ts, engine)
+                summary = summarise(out, info, model, ts, engine, skip_figures)
         except Exception as e:  # a failed case is recorded, never half-reported
             if not root:
                 eng.barrier()
@@ -162,7 +164,8 @@ def _run(scene: Scene, out: Path, model: Model, ts: Timestep, eng: Engine, engin
     return summary
 
 
-def summarise(out: Path, info: dict, model: Model, ts: Timestep, engine: str = "lammps") -> dict:
+def summarise(out: Path, info: dict, model: Model, ts: Timestep, engine: str = "lammps",
+              skip_figures: frozenset[str] = frozenset()) -> dict:
     t_start = time.perf_counter()
     case = Case(out)
     case.add_effect_columns()
@@ -195,7 +198,7 @@ def summarise(out: Path, info: dict, model: Model, ts: Timestep, engine: str = "
     for e in model.effects:
         merge_summary(summary, e.summary(case))
     t_figures = time.perf_counter()
-    summary["figures"] = [str(p.relative_to(out)) for p in case_figures(case, series)]
+    summary["figures"] = [str(p.relative_to(out)) for p in case_figures(case, series, skip_figures)]
     if scene.output.vtk:
         summary["vtk"] = [str(p.relative_to(out)) for p in vtk_series.write(case)]
     t_end = time.perf_counter()

@@ -122,6 +122,9 @@ def run(scene, out, overrides, engine, quiet):
 @click.option("--out", type=click.Path(file_okay=False), default=None, help="Sweep folder [default: sweeps/<scene name>].")
 @click.option("--jobs", type=click.IntRange(min=1), default=None, help="Cases run at once [default: number of cores].")
 @click.option("--force", is_flag=True, help="Rerun finished cases too.")
+@click.option("--all-case-figures", is_flag=True,
+              help="Draw every case figure in each case folder too; by default a case leaves out the time series and "
+                   "the fused region that the sweep's figures show for every case (local sweeps).")
 @click.option("--scheduler", type=click.Choice(["local", "slurm"]), default="local",
               help="local: a process pool here [default]; slurm: write a batch folder with a job-array script and submit it.")
 @click.option("--partition", default=None, help="Slurm partition [default: the cluster's default].")
@@ -131,7 +134,7 @@ def run(scene, out, overrides, engine, quiet):
 @click.option("--dry-run", is_flag=True, help="Slurm: write the batch folder, do not submit.")
 @SET_OPT
 @click.option("--quiet", is_flag=True, help="No progress bars.")
-def sweep(scene, power, speed, grids, out, jobs, force, scheduler, partition, time_limit, account, ranks, dry_run, overrides, quiet):
+def sweep(scene, power, speed, grids, out, jobs, force, all_case_figures, scheduler, partition, time_limit, account, ranks, dry_run, overrides, quiet):
     """Run a grid of cases (power x speed x ...) and write sweep.csv and comparison figures.
 
     Rerunning into the same folder skips finished cases and reruns failed or missing ones.
@@ -161,7 +164,8 @@ def sweep(scene, power, speed, grids, out, jobs, force, scheduler, partition, ti
             click.echo(f"submitted job {slurm.submit(batch)}")
         return
     try:
-        result = api.sweep(scene, grid=dict(axes), out=out, overrides=list(overrides), jobs=jobs, force=force, progress=not quiet)
+        result = api.sweep(scene, grid=dict(axes), out=out, overrides=list(overrides), jobs=jobs, force=force, progress=not quiet,
+                           all_case_figures=all_case_figures)
     except SceneError as e:
         _fail(e)
     except Interrupted as e:

@@ -181,26 +181,28 @@ CASE_FIGURES = ["temperature_field.png", "temperature_vs_time.png", "melt_pool_v
 FIGURES = CASE_FIGURES + ["tracks_cross_section.png", "temperature_field.gif"] + [f for e in REGISTRY.values() for f in e.figure_names]  # all a case may hold
 
 
-def draw(case: Case, ts: pd.DataFrame) -> dict:
+def draw(case: Case, ts: pd.DataFrame, skip: frozenset[str] = frozenset()) -> dict:
     """A case's figures by file name (matplotlib Figures): the four of every case and those of its
-    enabled effects."""
-    drawn = {"temperature_field.png": draw_temperature_field(case), "temperature_vs_time.png": draw_temperature_vs_time(case, ts),
-             "melt_pool_vs_time.png": draw_melt_pool_vs_time(case, ts), "fused_region.png": draw_fused_region(case)}
-    if len(case.scene.laser.tracks) > 1:
+    enabled effects, less those named in `skip` (not drawn at all)."""
+    every = {"temperature_field.png": lambda: draw_temperature_field(case), "temperature_vs_time.png": lambda: draw_temperature_vs_time(case, ts),
+             "melt_pool_vs_time.png": lambda: draw_melt_pool_vs_time(case, ts), "fused_region.png": lambda: draw_fused_region(case)}
+    drawn = {name: make() for name, make in every.items() if name not in skip}
+    if len(case.scene.laser.tracks) > 1 and "tracks_cross_section.png" not in skip:
         drawn["tracks_cross_section.png"] = draw_cross_section(case, case.tracks)
     for e in case.effects:
-        drawn.update(e.draw_figures(case, ts))
+        drawn.update({name: fig for name, fig in e.draw_figures(case, ts).items() if name not in skip})
     return {name: fig for name, fig in drawn.items() if fig is not None}
 
 
-def case_figures(case: Case, ts: pd.DataFrame) -> list[Path]:
-    """The case's figures (none with output.figures = false) and its movie (output.movie)."""
+def case_figures(case: Case, ts: pd.DataFrame, skip: frozenset[str] = frozenset()) -> list[Path]:
+    """The case's figures (none with output.figures = false; none named in `skip`) and its movie
+    (output.movie)."""
     o = case.scene.output
     if not (o.figures or o.movie):
         return []
     out = case.folder / "figures"
     out.mkdir(exist_ok=True)
-    figs = [save(fig, out / name) for name, fig in draw(case, ts).items()] if o.figures else []
+    figs = [save(fig, out / name) for name, fig in draw(case, ts, skip).items()] if o.figures else []
     if case.scene.output.movie:
         figs.append(temperature_movie(case, out / "temperature_field.gif"))
     return [f for f in figs if f is not None]

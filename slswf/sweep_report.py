@@ -26,6 +26,11 @@ def _label(r) -> str:
 
 DPI = {"fused_regions.png": 110}
 
+# a case's figure -> the sweep's figure that shows it for every case: a sweep's cases do not draw
+# these (about 0.15 s each per case, more than the engine of a Table 1 case) unless asked to
+SHOWN_FOR_EVERY_CASE = {"temperature_vs_time.png": "max_temperature_vs_time.png", "melt_pool_vs_time.png": "melt_pool_vs_time.png",
+                        "fused_region.png": "fused_regions.png"}
+
 
 ALONE = "fused_regions.png"  # a panel per case: about what the sweep's other figures cost together
 

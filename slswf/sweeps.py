@@ -143,23 +143,25 @@ def check_stability(scenes: list[scene_mod.Scene], beds: dict[str, bed_mod.BedDa
             case.prepare(s, bed=beds[bed_mod.bed_key(s)])
 
 
-_IN_WORKER = False  # set in a sweep's worker process by _warm_worker
-
-
-def _run_one(scene_dict: dict, bed_folder: str, out: str) -> dict:
-    if _IN_WORKER:  # within a case, Ctrl-C interrupts it as in the sweep's own process
-        signal.signal(signal.SIGINT, signal.default_int_handler)
+def _run_one(scene_dict: dict, bed_folder: str, out: str, skip_figures: frozenset[str] = frozenset()) -> dict:
     try:
         scene = scene_mod.from_dict(scene_dict)
         bed = bed_mod.load(Path(bed_folder))
-        return case.run(scene, Path(out), bed=bed)
+        return case.run(scene, Path(out), bed=bed, skip_figures=skip_figures)
     except Exception as e:  # any failure is this case's record; the sweep goes on
         summary = failed_summary(str(e) if isinstance(e, SceneError) else f"{type(e).__name__}: {e}")
         write_json(Path(out) / "summary.json", summary)
         return summary
+
+
+def _run_in_worker(scene_dict: dict, bed_folder: str, out: str, skip_figures: frozenset[str] = frozenset()) -> dict:
+    """_run_one in a sweep's worker: within the case Ctrl-C interrupts it as in the sweep's own
+    process; idle again, the worker ignores it (_warm_worker)."""
+    signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        return _run_one(scene_dict, bed_folder, out, skip_figures)
     finally:
-        if _IN_WORKER:
-            signal.signal(signal.SIGINT, signal.SIG_IGN)
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
 def _finished(folder: Path, scene: scene_mod.Scene) -> bool:
@@ -175,15 +177,19 @@ def _same_scene(folder: Path, scene: scene_mod.Scene) -> bool:
 
 
 def run(scene_path: str | None, out: Path, points: list[Point], scenes: list[scene_mod.Scene], jobs: int | None = None,
-        force: bool = False, progress: bool = True) -> pd.DataFrame:
-    """Run the grid into `out` (a new, empty or slswf sweep folder; one sweep at a time)."""
+        force: bool = False, progress: bool = True, all_case_figures: bool = False) -> pd.DataFrame:
+    """Run the grid into `out` (a new, empty or slswf sweep folder; one sweep at a time). The cases
+    draw only the figures that no sweep figure shows for every case (sweep_report.SHOWN_FOR_EVERY_CASE),
+    or all of theirs with `all_case_figures`."""
     out = check_path(out, "--out")
     claim(out, "sweep")
+    skip = frozenset() if all_case_figures else frozenset(sweep_report.SHOWN_FOR_EVERY_CASE)
     with exclusive(out):
-        return _run(out, points, scenes, jobs, force, progress)
+        return _run(out, points, scenes, jobs, force, progress, skip)
 
 
-def _run(out: Path, points: list[Point], scenes: list[scene_mod.Scene], jobs: int | None, force: bool, progress: bool) -> pd.DataFrame:
+def _run(out: Path, points: list[Point], scenes: list[scene_mod.Scene], jobs: int | None, force: bool, progress: bool,
+         skip: frozenset[str]) -> pd.DataFrame:
     for s in scenes:  # what the scene alone shows wrong, at any grid point, before any bed is poured
         check_scene(s)
     pending = [(p, s) for p, s in zip(points, scenes) if force or not _finished(out / p.folder_name, s)]
@@ -192,7 +198,7 @@ def _run(out: Path, points: list[Point], scenes: list[scene_mod.Scene], jobs: in
         beds, todo = _beds_and_folders(out, scenes, pending, progress)
         bar = progress_bar(len(points), "sweep", "case", enabled=progress, initial=len(points) - len(todo))
         for p, s, folder in todo:
-            _run_one(s.to_dict(), str(beds[bed_mod.bed_key(s)].folder), str(folder))
+            _run_one(s.to_dict(), str(beds[bed_mod.bed_key(s)].folder), str(folder), skip)
             bar.update(1)
         bar.close()
         return _table_and_figures(out, points, scenes)
@@ -203,7 +209,7 @@ def _run(out: Path, points: list[Point], scenes: list[scene_mod.Scene], jobs: in
                 pool.submit(_ready)
             beds, todo = _beds_and_folders(out, scenes, pending, progress)
             bar = progress_bar(len(points), "sweep", "case", enabled=progress, initial=len(points) - len(todo))
-            futs = {pool.submit(_run_one, s.to_dict(), str(beds[bed_mod.bed_key(s)].folder), str(folder)): folder
+            futs = {pool.submit(_run_in_worker, s.to_dict(), str(beds[bed_mod.bed_key(s)].folder), str(folder), skip): folder
                     for p, s, folder in todo}
             for fut in as_completed(futs):
                 try:
@@ -267,8 +273,6 @@ def _warm_worker() -> None:
     done while the parent pours the bed rather than after it. An idle worker ignores Ctrl-C: the
     sweep's process takes it and stops the pool (a worker waiting for work would die of it with
     a traceback on the terminal)."""
-    global _IN_WORKER
-    _IN_WORKER = True
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     preload_lammps()  # slswf, matplotlib and scipy came with this module's imports
 
@@ -291,7 +295,7 @@ def _table_and_figures(out: Path, points: list[Point], scenes: list[scene_mod.Sc
 def _workers_without_the_main_script() -> Iterator[None]:
     """Spawned workers import the parent's __main__ again by its path, so a user's script that
     calls slswf.sweep() without an `if __name__ == "__main__":` guard would run again in every
-    worker. The workers need only slswf (`_run_one`), so they start without it."""
+    worker. The workers need only slswf (`_run_in_worker`), so they start without it."""
     main = sys.modules.get("__main__")
     hidden = {k: getattr(main, k) for k in ("__file__", "__spec__") if getattr(main, k, None) is not None}
     for k in hidden:  # a script by its path, or a module run with -m by its name

@@ -121,9 +121,9 @@ def test_a_signal_after_the_engine_lets_the_case_finish_and_keeps_nothing_to_con
 
     drawn = case_mod.case_figures
 
-    def figures_then_signal(case, series):
+    def figures_then_signal(case, series, skip):
         os.kill(os.getpid(), signal.SIGUSR1)  # recorded, not fatal
-        return drawn(case, series)
+        return drawn(case, series, skip)
 
     monkeypatch.setattr(case_mod, "case_figures", figures_then_signal)
     out = tmp_path / "c"

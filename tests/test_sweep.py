@@ -35,6 +35,11 @@ def test_sweep_table_and_trends(tmp_path):
     for name, fig in sweep_report.draw(tmp_path, table).items():  # drawn on fixed margins: nothing clipped or overlapping
         labels_inside_and_apart(fig, name)
     folder = tmp_path / table["case_dir"].iloc[0]
+    # a case draws what no sweep figure shows for every case; the sweep's figures show the rest
+    own = {p.name for p in (folder / "figures").iterdir()}
+    assert own == {"temperature_field.png", "absorption_vs_depth.png"}
+    assert {f"figures/{n}" for n in own} == set(pd.read_json(folder / "summary.json", typ="series")["figures"])
+    assert set(sweep_report.SHOWN_FOR_EVERY_CASE.values()) <= figs
     for name, fig in report.draw(Case(folder), pd.read_csv(folder / "timeseries.csv")).items():  # the case's own figures too
         labels_inside_and_apart(fig, name)
 
@@ -119,6 +124,15 @@ def test_parallel_sweep_over_two_processes(tmp_path):
     # its figures drawn in the two workers, side by side: the same set a one-process sweep draws
     assert {p.name for p in (tmp_path / "figures").iterdir()} == {"max_temperature_vs_time.png", "melt_pool_vs_time.png",
                                                                   "fused_regions.png", "power_speed_map.png"}
+    assert not any((tmp_path / p).exists() for p in ("power-2_speed-1/figures/fused_region.png", "power-5_speed-1/figures/fused_region.png"))
+
+
+def test_a_sweep_asked_for_every_case_figure_draws_them_in_each_case(tmp_path):
+    res = CliRunner().invoke(main, ["sweep", "--quiet", "--jobs", "1", "--all-case-figures", "--out", str(tmp_path), "--power", "2",
+                                    "--speed", "1", *sum((["--set", b] for b in BASE), [])])
+    assert res.exit_code == 0, res.output + res.stderr
+    own = {p.name for p in (tmp_path / "power-2_speed-1" / "figures").iterdir()}
+    assert own == set(report.CASE_FIGURES) | {"absorption_vs_depth.png"}
 
 
 @pytest.mark.slow
@@ -180,13 +194,12 @@ def test_a_case_in_a_worker_takes_ctrl_c_again(tmp_path, monkeypatch):
     import signal
 
     during = []
-    monkeypatch.setattr(sweep_mod, "_IN_WORKER", True)
     monkeypatch.setattr(sweep_mod.case, "run", lambda *a, **k: during.append(signal.getsignal(signal.SIGINT)) or {"status": "ok"})
     monkeypatch.setattr(sweep_mod.bed_mod, "load", lambda folder: None)
     old = signal.getsignal(signal.SIGINT)
     try:
         monkeypatch.setattr(sweep_mod.scene_mod, "from_dict", lambda d: None)
-        assert sweep_mod._run_one({}, str(tmp_path), str(tmp_path / "case")) == {"status": "ok"}
+        assert sweep_mod._run_in_worker({}, str(tmp_path), str(tmp_path / "case")) == {"status": "ok"}
         assert during == [signal.default_int_handler] and signal.getsignal(signal.SIGINT) == signal.SIG_IGN
     finally:
         signal.signal(signal.SIGINT, old)

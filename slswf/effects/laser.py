@@ -91,7 +91,7 @@ class SurfaceExposure:
         lit = float(sums.sum())
         total = float(gx.sum()) * float(cum[-1])
         if rows is not None:
-            return absorbed, total * (len(rows) / self.n) - lit, (1.0 - self.a) * lit
+            return absorbed, total * rank_share(rows, self.n) - lit, (1.0 - self.a) * lit
         gap = total - lit
         if gap <= 1e-12 * total:  # no gap under the beam: 0, not the rounding of two sums (+-1e-15)
             gap = 0.0
@@ -107,6 +107,13 @@ class SurfaceExposure:
             self._rank = (rows, np.searchsorted(self.run_ix[mine], np.arange(self.owner.shape[0] + 1)), self.run_j0[mine],
                           self.run_j1[mine], where[self.run_owner[mine]])
         return self._rank[1:]
+
+
+def rank_share(rows: np.ndarray, n: int) -> float:
+    """A rank's share of a record of the whole beam (transmitted, reflected, outside) that no
+    particle owns: its particles' count over all n. Every rank sees the whole window, so the shares
+    add up over the ranks to the record (the engine sums them once per segment)."""
+    return len(rows) / n
 
 
 def _run_sums(row_runs, run_j0, run_j1, i0, i1, gx, cum) -> np.ndarray:
@@ -167,7 +174,7 @@ class VolumetricExposure:
         absorbed, transmitted, reflected = self.split(i0, i1, j0, j1, np.outer(gx, gy))
         if rows is None:
             return absorbed, transmitted, reflected
-        share = len(rows) / self.n  # every rank splits the whole window: a rank's share of its records
+        share = rank_share(rows, self.n)
         return absorbed[rows], transmitted * share, reflected * share
 
 
@@ -242,7 +249,7 @@ class LaserSource:
             self.transmitted += transmitted
             self.reflected += reflected
             outside = max(self.power * on - float(gx.sum()) * float(gy.sum()), 0.0)  # the beam beyond the bed's edges
-            self.outside += outside if rows is None else outside * len(rows) / self.n
+            self.outside += outside if rows is None else outside * rank_share(rows, self.n)
         return np.zeros(self.n if rows is None else len(rows)) if absorbed is None else absorbed
 
 

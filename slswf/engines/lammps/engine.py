@@ -278,17 +278,23 @@ class LammpsEngine:
         except Exception as e:  # LAMMPS errors: lost atoms, bad input it found itself
             raise RunError(f"LAMMPS stopped: {str(e).splitlines()[0]}") from None
         self.step += steps
-        self._raise_callback_error()
-        self._check()
+        self._raise_what_stopped_the_run()
         if lmp.get_natoms() != self.n_total:
             raise RunError(f"lost atoms: {self.n_total - lmp.get_natoms()} of {self.n_total} left the box")
         return self._segment()
 
+    def _raise_what_stopped_the_run(self) -> None:
+        """Raise, on every rank, what stopped the run (one collective: every rank takes part): an
+        error in the per-step callback on any rank first, else the guard's flag on any particle."""
+        outcome = all_min(STOP_ERROR if self._error is not None else STOP_FLAGGED if self._flagged else GO)
+        if outcome == STOP_ERROR:
+            self._raise_callback_error()
+        if outcome == STOP_FLAGGED:
+            self.guard.raise_first(self.gather("d_bad"), self.gather("temperature"), self.step * self.ts.dt)
+
     def _raise_callback_error(self) -> None:
-        """Raise what the per-step callback raised, on any rank (collective): a Ctrl-C as it came, any
+        """Raise what the per-step callback raised on this rank or another: a Ctrl-C as it came, any
         other error as a RunError naming it and where it came from."""
-        if all_agree(self._error is None):
-            return
         e = self._error
         if isinstance(e, KeyboardInterrupt):
             raise e
@@ -300,12 +306,6 @@ class LammpsEngine:
         if self.ranks > 1:  # rank 0 writes the summary, which names only its own error: this rank's in the log
             print(f"MPI rank {self.rank}: {message}", file=sys.stderr, flush=True)
         raise RunError(message) from e
-
-    def _check(self) -> None:
-        """Raise the guard's error if any particle was flagged (collective: every rank takes part)."""
-        if all_agree(not self._flagged):
-            return
-        self.guard.raise_first(self.gather("d_bad"), self.gather("temperature"), self.step * self.ts.dt)
 
     def _segment(self) -> Segment:
         """Cumulative energies now, summed over all ranks by LAMMPS (collective)."""
@@ -336,7 +336,7 @@ class LammpsEngine:
         p = s.props
         self._flagged |= self.guard.flag(s.temperature, p["bad"])
         self.tracker.observe(s.temperature, self.step * self.ts.dt, p["tpeak"], p["tpeak_time"], p["tfused"])
-        self._check()
+        self._raise_what_stopped_the_run()
         own = effect_properties(self.model)
         return Final(xyz=self.gather("x", 3), temperature=self.gather("temperature"), peak=self.gather("d_tpeak"),
                      time_of_peak=self.gather("d_tpeak_time"), time_fused=fused_times(self.gather("d_tfused")),
