@@ -181,6 +181,13 @@ def test_deposited_bed_settles_in_lammps_like_a_poured_one(poured):
     assert set(d.info["generation_wall_s"]) == {"placement", "settle", "total"}
     assert d.info["deposition"] == {"redropped_overlapping": 0, "redropped_unfinished": 0} and "deposition" not in p.info  # bed.json
     assert d.info["settle_time_s"] < p.info["settle_time_s"]  # it starts at rest: less to settle
+    # first under a drag, then at least 10 contact times without it, at rest by the pour's criterion
+    t_c = d.info["pour"]["contact_time"]
+    assert d.info["pour"]["drag"] > 0 and "drag" not in p.info["pour"] and "drag_removed_at_s" not in p.info
+    assert 0 < d.info["drag_removed_at_s"] <= d.info["settle_time_s"] - 10 * t_c * (1 - 1e-9)
+    assert d.info["fastest_at_end_m_s"] < d.info["v_rest_m_s"] and p.info["fastest_at_end_m_s"] < p.info["v_rest_m_s"]
+    log = (d.folder / "log.bed.lammps").read_text()
+    assert "fix             drag all viscous" in (d.folder / "in.bed.lammps").read_text() and "unfix drag" in log
 
 
 def test_an_overlap_left_by_the_deposition_is_found():

@@ -4,7 +4,8 @@ damped Hooke contacts (seed paper eq. 2-3, 8), Coulomb, rolling and twisting fri
 stops spin about a contact normal, which otherwise kept a few spheres moving long after the rest)
 until every particle is slower than 0.1 % of sqrt(g r). `"deposited"`: particles are first dropped and rolled one by one into a stable
 random packing (slswf/core/deposition.py), and the same LAMMPS contacts settle it under gravity
-until at rest, from a few contact times on. The stiffness is numerical: static overlaps ~0.2 % of
+until at rest, from a few contact times on: first under a drag (DEPOSITED_DAMPING), then without
+it to the same rest criterion. The stiffness is numerical: static overlaps ~0.2 % of
 r at the bottom of the bed."""
 from __future__ import annotations
 
@@ -28,6 +29,12 @@ POUR_RESTITUTION = 0.3  # [A] numerical pour damping; the bed is frozen before h
 POUR_FRICTION = 0.5  # [A] PA12 powder inter-particle friction, typical 0.3-0.6
 POUR_OVERLAP = 2e-3  # [A] target static overlap / r_min at the bottom of the bed
 POUR_ROLLING_FRICTION = 0.1  # [A] rolling resistance: without it spheres roll on the plate for ever
+# [A] a deposited packing settles first under a drag -v m/(DEPOSITED_DAMPING t_c) on every sphere
+# (m of the mean radius): it takes up the compression wave and the roll-outs that otherwise took
+# the settle ~150 contact times, and changes no state of rest (a drag has no force at rest)
+DEPOSITED_DAMPING = 3.0
+DRAG_OFF_QUANTILE = 0.99  # the drag goes once this share of the spheres is at rest
+CONFIRM_CONTACT_TIMES = 10  # after the drag is removed, the settle runs at least this long without it
 
 
 def build(scene: Scene, progress: bool = False, cache: Path | None = None) -> bed_mod.BedData:
@@ -79,12 +86,22 @@ def pour_parameters(scene: Scene, radii: np.ndarray) -> dict[str, float]:
 
 
 def pour_deck(scene: Scene, pour: dict[str, float]) -> str:
-    return template("bed.lmp").format(
+    deck = template("bed.lmp").format(
         skin=fmt(pour["skin"]), kn=fmt(pour["kn"]), kt=fmt(pour["kt"]),
         restitution=fmt(pour["restitution"]), friction=fmt(pour["friction"]),
         kr=fmt(pour["kr"]), rolling_friction=fmt(pour["rolling_friction"]), length=fmt(scene.bed.length),
         width=fmt(scene.bed.width), timestep=fmt(pour["timestep"]),
     )
+    if "drag" in pour:  # removed by the settle loop once the packing is at rest under it
+        deck += ("\n# a deposited packing settles under a drag first (slswf/engines/lammps/pour.py), then without it\n"
+                 f"fix             drag all viscous {fmt(pour['drag'])}\n")
+    return deck
+
+
+def drag(scene: Scene, radii: np.ndarray, contact_time: float) -> float:
+    """The settle's drag coefficient (kg/s) for a deposited packing: m(mean radius) / (DEPOSITED_DAMPING t_c)."""
+    m = scene.material.density * 4.0 / 3.0 * math.pi * float(radii.mean()) ** 3
+    return m / (DEPOSITED_DAMPING * contact_time)
 
 
 def pour(scene: Scene, work: Path, progress: bool) -> dict:
@@ -101,6 +118,7 @@ def pour(scene: Scene, work: Path, progress: bool) -> dict:
         height = float((xyz0[:, 2] + radii).max() + 4 * radii.max())
         chunk = max(1, int(round(5 * params["contact_time"] / params["timestep"])))
         t_min = 10 * params["contact_time"]
+        params["drag"] = drag(scene, radii, params["contact_time"])
     else:
         xyz0, height = initial_positions(scene, radii, rng)
         chunk = max(1, int(round(2e-3 / params["timestep"])))
@@ -114,6 +132,8 @@ def pour(scene: Scene, work: Path, progress: bool) -> dict:
     v_rest = 1e-3 * g_r  # at rest: every particle slower than 0.1 % of sqrt(g r)
     t_max, t = 0.5 + 2 * t_min, 0.0
     settled = False
+    dragged = "drag" in params  # until 99 % are at rest under the drag; then to the rest criterion without it
+    t_drag_off = None
     with working_directory(work):
         lmp = new_lammps(log="log.bed.lammps")
         try:
@@ -122,7 +142,7 @@ def pour(scene: Scene, work: Path, progress: bool) -> dict:
             what = "settling deposited bed" if scene.bed.packing == "deposited" else "pouring bed"
             bar = progress_bar(t_max, what, "s simulated", enabled=progress, cap=True)
             while t < t_max:
-                lmp.command(f"run {chunk}" + (" pre no post no" if t > 0 else ""))
+                lmp.command(f"run {chunk}" + (" pre no post no" if t > 0 and t != t_drag_off else ""))  # set up again after the unfix
                 t += chunk * params["timestep"]
                 v = lmp.numpy.extract_atom("v")[: lmp.extract_setting("nlocal")]
                 speed = np.sqrt((v * v).sum(axis=1))
@@ -131,7 +151,13 @@ def pour(scene: Scene, work: Path, progress: bool) -> dict:
                     print(t, vmax, float(np.percentile(speed, 99)), float(np.sqrt((speed**2).mean())))
                 bar.set_postfix_str(f"fastest particle {vmax:.2e} m/s, at rest below {v_rest:.2e} m/s")
                 bar.update(chunk * params["timestep"])
-                if t > t_min and vmax < v_rest:
+                if dragged and t > t_min and float(np.quantile(speed, DRAG_OFF_QUANTILE)) < v_rest:
+                    # the bulk is at rest: the few still moving (a sphere rolling off an unstable
+                    # spot near the top) do so faster without the drag
+                    lmp.command("unfix drag")
+                    dragged, t_drag_off = False, t
+                    t_min = t + CONFIRM_CONTACT_TIMES * params["contact_time"]
+                elif t > t_min and vmax < v_rest:
                     settled = True
                     break
             bar.close()
@@ -148,5 +174,6 @@ def pour(scene: Scene, work: Path, progress: bool) -> dict:
     bed_mod.write_data(work / "bed.data", xyz, radius, scene.material.density,
                        bed_mod.data_box(scene.bed.length, scene.bed.width, xyz, radius))
     t_end = time.perf_counter()
-    return {"pour": params, **({"deposition": placing} if placing else {}), "settled": settled, "settle_time_s": t, "v_rest_m_s": v_rest, "packing": scene.bed.packing,
+    return {"pour": params, **({"deposition": placing} if placing else {}), "settled": settled, "settle_time_s": t, "fastest_at_end_m_s": vmax,
+            **({"drag_removed_at_s": t_drag_off} if "drag" in params else {}), "v_rest_m_s": v_rest, "packing": scene.bed.packing,
             "generation_wall_s": {"placement": t_placed - t_start, "settle": t_end - t_placed, "total": t_end - t_start}}
