@@ -91,9 +91,10 @@ def sweep(scene: SceneLike = None, power: Sequence[float] | None = None, speed: 
           grid: Mapping[str, Sequence[Any]] | None = None, out: str | Path | None = None, *, overrides: Overrides = None,
           jobs: int | None = None, force: bool = False, progress: bool = True, all_case_figures: bool = False) -> Sweep:
     """Run the grid power (W) x speed (m/s) x grid {"key.path": values} into `out` [default:
-    sweeps/<scene name>], the cases in parallel over `jobs` processes [default: the cores]. A case
-    folder gets the figures no sweep figure shows for every case (its temperature field, its
-    effects' figures), or all of its own with all_case_figures=True.
+    sweeps/<scene name>], the cases in parallel over `jobs` processes [default: the cores]. The case
+    folders leave out the three case figures whose main content the sweep's own figures show for
+    every case (sweep_report.SHOWN_FOR_EVERY_CASE); all_case_figures=True draws them, in cases an
+    earlier run finished too.
 
     Every grid point is validated before any case runs (SceneError). Rerunning into the same
     folder skips finished cases (force=True reruns them). A failed case is a row with status

@@ -123,8 +123,9 @@ def run(scene, out, overrides, engine, quiet):
 @click.option("--jobs", type=click.IntRange(min=1), default=None, help="Cases run at once [default: number of cores].")
 @click.option("--force", is_flag=True, help="Rerun finished cases too.")
 @click.option("--all-case-figures", is_flag=True,
-              help="Draw every case figure in each case folder too; by default a case leaves out the time series and "
-                   "the fused region that the sweep's figures show for every case (local sweeps).")
+              help="Draw all of a case's figures in each case folder, finished ones too. By default a case leaves out "
+                   "temperature_vs_time.png, melt_pool_vs_time.png and fused_region.png, whose main content the sweep's "
+                   "figures show for every case. (A Slurm batch's cases always draw all of theirs.)")
 @click.option("--scheduler", type=click.Choice(["local", "slurm"]), default="local",
               help="local: a process pool here [default]; slurm: write a batch folder with a job-array script and submit it.")
 @click.option("--partition", default=None, help="Slurm partition [default: the cluster's default].")

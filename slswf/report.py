@@ -190,7 +190,8 @@ def draw(case: Case, ts: pd.DataFrame, skip: frozenset[str] = frozenset()) -> di
     if len(case.scene.laser.tracks) > 1 and "tracks_cross_section.png" not in skip:
         drawn["tracks_cross_section.png"] = draw_cross_section(case, case.tracks)
     for e in case.effects:
-        drawn.update({name: fig for name, fig in e.draw_figures(case, ts).items() if name not in skip})
+        if not set(e.figure_names) <= skip:
+            drawn.update({name: fig for name, fig in e.draw_figures(case, ts).items() if name not in skip})
     return {name: fig for name, fig in drawn.items() if fig is not None}
 
 

@@ -26,8 +26,10 @@ def _label(r) -> str:
 
 DPI = {"fused_regions.png": 110}
 
-# a case's figure -> the sweep's figure that shows it for every case: a sweep's cases do not draw
-# these (about 0.15 s each per case, more than the engine of a Table 1 case) unless asked to
+# a case's figure -> the sweep's figure that shows its main content for every case (maximum
+# temperature; melt-pool and fused area; fused region): a sweep's cases do not draw these (about
+# 0.15 s each per case, as much as a Table 1 case's engine) unless asked to. What only the case's
+# own show: the mean temperature, when the beam leaves the path, the count of molten particles.
 SHOWN_FOR_EVERY_CASE = {"temperature_vs_time.png": "max_temperature_vs_time.png", "melt_pool_vs_time.png": "melt_pool_vs_time.png",
                         "fused_region.png": "fused_regions.png"}
 

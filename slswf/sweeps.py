@@ -22,9 +22,11 @@ import pandas as pd
 from . import bed as bed_mod
 from . import case
 from . import scene as scene_mod
-from . import sweep_report
+from . import report, sweep_report
+from .analysis import Case
 from .casefolder import atomic_write, claim, exclusive, failed_summary, read_summary, write_json
 from .core.errors import Interrupted, SceneError
+from .core.figures import save
 from .core.progress import bar as progress_bar
 from .core.paths import check_path
 from .effects import REGISTRY
@@ -164,6 +166,20 @@ def _run_in_worker(scene_dict: dict, bed_folder: str, out: str, skip_figures: fr
         signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
+def _draw_missing_figures(folder: Path, scene: scene_mod.Scene, skip: frozenset[str]) -> None:
+    """A case an earlier run of the sweep finished gets the figures that run left to the sweep's
+    own and this one asks for (--all-case-figures); its summary.json `figures` lists them too."""
+    summary = read_summary(folder) or {}
+    have = {Path(f).name for f in summary.get("figures", [])}
+    missing = set(sweep_report.SHOWN_FOR_EVERY_CASE) - skip - have
+    if not scene.output.figures or not missing:
+        return
+    drawn = report.draw(Case(folder), pd.read_csv(folder / "timeseries.csv"), skip=frozenset(report.FIGURES) - missing)
+    (folder / "figures").mkdir(exist_ok=True)
+    added = [str(save(fig, folder / "figures" / name).relative_to(folder)) for name, fig in drawn.items()]
+    write_json(folder / "summary.json", {**summary, "figures": summary.get("figures", []) + added})
+
+
 def _finished(folder: Path, scene: scene_mod.Scene) -> bool:
     s = read_summary(folder)
     return bool(s) and s.get("status") == "ok" and _same_scene(folder, scene)
@@ -193,6 +209,10 @@ def _run(out: Path, points: list[Point], scenes: list[scene_mod.Scene], jobs: in
     for s in scenes:  # what the scene alone shows wrong, at any grid point, before any bed is poured
         check_scene(s)
     pending = [(p, s) for p, s in zip(points, scenes) if force or not _finished(out / p.folder_name, s)]
+    waiting = {p.folder_name for p, _ in pending}
+    for p, s in zip(points, scenes):
+        if p.folder_name not in waiting:  # kept as it is, but for the figures this run asks for and it lacks
+            _draw_missing_figures(out / p.folder_name, s, skip)
     jobs = max(1, min(jobs or os.cpu_count() or 1, len(pending) or 1))
     if jobs == 1:
         beds, todo = _beds_and_folders(out, scenes, pending, progress)

@@ -66,6 +66,26 @@ def test_momentum_without_walls(hand_bed, tmp_path):
     assert (frames[-1].xyz[:, 2] > R).all()  # nobody reached the plate or a wall
 
 
+def test_fix_externals_force_array_adds_nothing_at_step_0(hand_bed, tmp_path, monkeypatch):
+    """fix external (pf/callback 1 1000000000) adds its force array to the atoms' forces at step 0;
+    LAMMPS leaves that array as allocated and slswf's callback zeroes it. Filled with 1 N before the
+    first run (what unset memory may hold), a sphere in mid-air still falls freely: z0 - g t^2 / 2."""
+    from slswf.engines.lammps import engine as engine_mod
+
+    register = engine_mod.LammpsEngine._register_callback
+
+    def with_garbage(self):
+        register(self)
+        self.lmp.numpy.fix_external_get_force("slswf")[:] = 1.0  # 1e8 g on a 50 um PA12 sphere
+
+    monkeypatch.setattr(engine_mod.LammpsEngine, "_register_callback", with_garbage)
+    b = hand_bed([[0.5e-3, 0.5e-3, 0.6e-3]], [R])
+    summary, model, frames = run_with_velocity(air_scene(cooldown=2e-4), b, [[0.0, 0.0, 0.0]], tmp_path)
+    t = frames[-1].time
+    assert t > 1e-4
+    np.testing.assert_allclose(frames[-1].xyz[0], [0.5e-3, 0.5e-3, 0.6e-3 - 0.5 * G * t * t], atol=1e-4 * R)
+
+
 def test_bed_at_rest_stays_at_rest(tmp_path):
     s = make_scene(bed={"length": 0.6e-3, "width": 0.6e-3, "thickness": 0.2e-3}, laser={"path": [[0.1e-3, 0.3e-3], [0.5e-3, 0.3e-3]]},
                    effects=effects("mechanics"), numerics={"cooldown": 5e-3, "output_interval": 5e-4})

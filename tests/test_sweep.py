@@ -39,7 +39,6 @@ def test_sweep_table_and_trends(tmp_path):
     own = {p.name for p in (folder / "figures").iterdir()}
     assert own == {"temperature_field.png", "absorption_vs_depth.png"}
     assert {f"figures/{n}" for n in own} == set(pd.read_json(folder / "summary.json", typ="series")["figures"])
-    assert set(sweep_report.SHOWN_FOR_EVERY_CASE.values()) <= figs
     for name, fig in report.draw(Case(folder), pd.read_csv(folder / "timeseries.csv")).items():  # the case's own figures too
         labels_inside_and_apart(fig, name)
 
@@ -124,15 +123,25 @@ def test_parallel_sweep_over_two_processes(tmp_path):
     # its figures drawn in the two workers, side by side: the same set a one-process sweep draws
     assert {p.name for p in (tmp_path / "figures").iterdir()} == {"max_temperature_vs_time.png", "melt_pool_vs_time.png",
                                                                   "fused_regions.png", "power_speed_map.png"}
-    assert not any((tmp_path / p).exists() for p in ("power-2_speed-1/figures/fused_region.png", "power-5_speed-1/figures/fused_region.png"))
+    for folder in ("power-2_speed-1", "power-5_speed-1"):  # the cases in the workers leave them out too
+        assert not any((tmp_path / folder / "figures" / name).exists() for name in sweep_report.SHOWN_FOR_EVERY_CASE)
 
 
 def test_a_sweep_asked_for_every_case_figure_draws_them_in_each_case(tmp_path):
-    res = CliRunner().invoke(main, ["sweep", "--quiet", "--jobs", "1", "--all-case-figures", "--out", str(tmp_path), "--power", "2",
-                                    "--speed", "1", *sum((["--set", b] for b in BASE), [])])
+    """--all-case-figures: in the cases it runs, and in those an earlier run without it finished
+    (which it does not run again)."""
+    args = ["sweep", "--quiet", "--jobs", "1", "--out", str(tmp_path), "--speed", "1", *sum((["--set", b] for b in BASE), [])]
+    assert CliRunner().invoke(main, args + ["--power", "2"]).exit_code == 0
+    first = tmp_path / "power-2_speed-1"
+    assert {p.name for p in (first / "figures").iterdir()} == {"temperature_field.png", "absorption_vs_depth.png"}
+    log = (first / "log.lammps").stat().st_mtime_ns
+    res = CliRunner().invoke(main, args + ["--power", "2,5", "--all-case-figures"])
     assert res.exit_code == 0, res.output + res.stderr
-    own = {p.name for p in (tmp_path / "power-2_speed-1" / "figures").iterdir()}
-    assert own == set(report.CASE_FIGURES) | {"absorption_vs_depth.png"}
+    every = set(report.CASE_FIGURES) | {"absorption_vs_depth.png"}
+    for folder in (first, tmp_path / "power-5_speed-1"):
+        assert {p.name for p in (folder / "figures").iterdir()} == every
+        assert {f"figures/{n}" for n in every} == set(pd.read_json(folder / "summary.json", typ="series")["figures"])
+    assert (first / "log.lammps").stat().st_mtime_ns == log  # finished: not run again
 
 
 @pytest.mark.slow

@@ -41,6 +41,11 @@ def subplots(nrows: int = 1, ncols: int = 1, figsize: tuple[float, float] = (6, 
     return fig, fig.subplots(nrows, ncols, **kw)
 
 
+# zlib level 1, not PIL's 6: the PNG's encoding took a third of a simple figure's save (66 against
+# 46 ms for a line plot at 130 dpi), for files a fifth larger
+PNG = {"compress_level": 1}
+
+
 def save(fig: Figure, path: Path, dpi: int = 130) -> Path:
-    fig.savefig(path, dpi=dpi)
+    fig.savefig(path, dpi=dpi, pil_kwargs=PNG)
     return path

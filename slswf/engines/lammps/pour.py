@@ -31,7 +31,7 @@ POUR_OVERLAP = 2e-3  # [A] target static overlap / r_min at the bottom of the be
 POUR_ROLLING_FRICTION = 0.1  # [A] rolling resistance: without it spheres roll on the plate for ever
 # [A] a deposited packing settles first under a drag -v m/(DEPOSITED_DAMPING t_c) on every sphere
 # (m of the mean radius): it takes up the compression wave and the roll-outs that otherwise took
-# the settle ~150 contact times, and changes no state of rest (a drag has no force at rest)
+# the settle ~150 contact times; a drag has no force at rest (a packing at rest stays as it is)
 DEPOSITED_DAMPING = 3.0
 DRAG_OFF_QUANTILE = 0.99  # the drag goes once this share of the spheres is at rest
 CONFIRM_CONTACT_TIMES = 10  # after the drag is removed, the settle runs at least this long without it

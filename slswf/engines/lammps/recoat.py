@@ -200,7 +200,7 @@ def _spread(scene: Scene, previous: bed_mod.BedData, xyz: np.ndarray, held: np.n
             lmp.command("delete_atoms region trough compress no")  # ids kept: atom k + 1 is still sphere ids[k]
             n_trough = int(sim.sum()) - lmp.get_natoms()
             while settle_steps * dt < MAX_SETTLE:
-                lmp.command(f"run {chunk} pre no post no")
+                lmp.command(f"run {chunk}" + (" pre no post no" if settle_steps else " post no"))  # set up again after the unfix and delete
                 settle_steps += chunk
                 n = lmp.extract_setting("nlocal")
                 x = lmp.numpy.extract_atom("x")[:n]
