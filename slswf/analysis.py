@@ -22,7 +22,7 @@ from scipy.sparse.csgraph import connected_components
 from . import scene as scene_mod
 from .casefolder import atomic_write
 from .core.csvtext import csv_text
-from .core.geometry import DiscStamps, Grid, disc_union_area, touching_pairs, voronoi_solid_fraction  # noqa: F401 (Grid: the type of Case.grid)
+from .core.geometry import DiscStamps, Grid, disc_union_area, kept, touching_pairs, voronoi_solid_fraction  # noqa: F401 (Grid: the type of Case.grid)
 from .core.scan import BeamPath
 from .effects import LEDGER_TERMS, LOSSES, SIDE_TERMS, SOURCES, enabled, fusion_temperature
 from .model import exposure_grid
@@ -246,7 +246,8 @@ class Case:
     @cached_property
     def stamps(self) -> DiscStamps:
         """The discs of the particles at their final positions, for union areas of subsets."""
-        return DiscStamps(self.grid, self.xyz, self.radius)
+        xyz, r = self.xyz, self.radius
+        return kept("stamps", self.grid, xyz, r, lambda: DiscStamps(self.grid, xyz, r))
 
     @cached_property
     def track_assignment(self):

@@ -12,7 +12,7 @@ import numpy as np
 from . import effects as effect_registry
 from .bed import BedData
 from .core.errors import SceneError
-from .core.geometry import Grid, ray_cast
+from .core.geometry import Grid, kept, ray_cast, read_only
 from .core.network import slab_conductivity
 from .scene import Scene
 
@@ -195,8 +195,10 @@ class Model:
 
     @cached_property
     def owner(self) -> np.ndarray:
-        """Which particle each top-plane pixel sees (-1: the plate)."""
-        return ray_cast(self.grid, self.bed.xyz, self.bed.radius)
+        """Which particle each top-plane pixel sees (-1: the plate); read-only, shared by the models
+        of one process on the same bed and grid (a sweep's cases: it was most of a Table 1 case's
+        preparation, 0.17 of 0.25 s)."""
+        return kept("ray_cast", self.grid, self.bed.xyz, self.bed.radius, lambda: read_only(ray_cast(self.grid, self.bed.xyz, self.bed.radius)))
 
     @cached_property
     def exposed_area(self) -> np.ndarray:
@@ -220,3 +222,4 @@ class Model:
             return 0.0
         z = 2.0 * len(self.pairs) / self.bed.n
         return st["packing_fraction"] * z * float(np.mean(self.contact_conductance)) / (2 * math.pi * float(np.mean(self.bed.radius)))
+

@@ -2,7 +2,10 @@
 a union of projected discs. One grid serves both, so lit areas tile the bed top exactly."""
 from __future__ import annotations
 
+import hashlib
+from collections import OrderedDict
 from dataclasses import dataclass
+from typing import Any, Callable
 
 import numpy as np
 from scipy.spatial import QhullError, Voronoi, cKDTree
@@ -278,3 +281,28 @@ def voronoi_solid_fraction(xyz: np.ndarray, r: np.ndarray, which: np.ndarray) ->
     solid = float(np.sum(4.0 / 3.0 * np.pi * r[near[used]] ** 3))
     vol = float(cells[used].sum())
     return (solid / vol if vol > 0 else None), len(used)
+
+
+_KEPT: OrderedDict[tuple, Any] = OrderedDict()  # the last few beds' top views in this process
+KEPT = 4
+
+
+def kept(kind: str, grid: Grid, xyz: np.ndarray, r: np.ndarray, make: Callable[[], Any]) -> Any:
+    """make(), or what it gave before for the same kind, grid, positions and radii: the cases of a
+    sweep share their bed, and its top view (the ray cast, the discs' pixels) is the same for each
+    of them. Keyed by a digest of the positions and radii (ms at 1e5 particles); the result is
+    shared, so it must not be changed (read_only)."""
+    digest = hashlib.blake2b(np.ascontiguousarray(xyz, float).tobytes() + np.ascontiguousarray(r, float).tobytes(), digest_size=16)
+    key = (kind, grid, digest.hexdigest())
+    if key in _KEPT:
+        _KEPT.move_to_end(key)
+        return _KEPT[key]
+    value = _KEPT[key] = make()
+    while len(_KEPT) > KEPT:
+        _KEPT.popitem(last=False)
+    return value
+
+
+def read_only(a: np.ndarray) -> np.ndarray:
+    a.setflags(write=False)
+    return a
