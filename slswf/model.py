@@ -222,4 +222,3 @@ class Model:
             return 0.0
         z = 2.0 * len(self.pairs) / self.bed.n
         return st["packing_fraction"] * z * float(np.mean(self.contact_conductance)) / (2 * math.pi * float(np.mean(self.bed.radius)))
-

@@ -283,8 +283,8 @@ def voronoi_solid_fraction(xyz: np.ndarray, r: np.ndarray, which: np.ndarray) ->
     return (solid / vol if vol > 0 else None), len(used)
 
 
-_KEPT: OrderedDict[tuple, Any] = OrderedDict()  # the last few beds' top views in this process
-KEPT = 4
+_KEPT: OrderedDict[tuple, Any] = OrderedDict()  # the last bed's top views in this process
+KEPT = 2  # one bed's ray cast and disc pixels: 26 and 308 MB on a 99 405-particle bed
 
 
 def kept(kind: str, grid: Grid, xyz: np.ndarray, r: np.ndarray, make: Callable[[], Any]) -> Any:
