@@ -307,6 +307,30 @@ def test_figures_can_be_left_out(tmp_path):
     assert (tmp_path / "c" / "timeseries.csv").is_file()
 
 
+def test_ray_cast_sees_the_highest_sphere_over_each_pixel_across_chunks_and_ties():
+    """Against every pixel centre tested against every sphere: the owner is the sphere met highest,
+    of equal heights the larger index, whether the spheres fall in one chunk or in several; where
+    no sphere covers a pixel, -1. The spheres stand on a lattice with equal heights in pairs
+    (exact ties where their discs meet) and at random."""
+    from slswf.core.geometry import Grid, ray_cast
+
+    rng = np.random.default_rng(5)
+    grid = Grid(h=5e-6, nx=160, ny=100)
+    lattice = np.stack(np.meshgrid(np.arange(8), np.arange(5), indexing="ij"), axis=-1).reshape(-1, 2) * 95e-6 + 50e-6
+    xyz = np.r_[np.c_[lattice, np.full(len(lattice), 50e-6)],
+                np.c_[rng.uniform(0, 0.8e-3, 80), rng.uniform(0, 0.5e-3, 80), rng.uniform(0, 1.5e-4, 80)]]
+    r = np.r_[np.full(len(lattice), 50e-6), rng.uniform(20e-6, 60e-6, 80)]
+    px, py = np.meshgrid(grid.xc, grid.yc, indexing="ij")
+    rho2 = (px.ravel()[:, None] - xyz[:, 0]) ** 2 + (py.ravel()[:, None] - xyz[:, 1]) ** 2
+    hit = np.where(rho2 <= r**2, xyz[:, 2] + np.sqrt(np.maximum(r**2 - rho2, 0.0)), -np.inf)  # (pixels, spheres)
+    top = hit.max(axis=1)
+    tied = (hit == top[:, None]) & np.isfinite(top)[:, None]
+    expected = np.where(np.isfinite(top), len(r) - 1 - np.argmax(tied[:, ::-1], axis=1), -1)
+    assert (tied.sum(axis=1) > 1).sum() > 10  # the lattice's ties are there
+    for chunk in (20000, 7, 1):
+        np.testing.assert_array_equal(ray_cast(grid, xyz, r, chunk).ravel(), expected)
+
+
 def test_disc_stamps_give_the_union_area_of_any_subset_the_owners_and_the_surface():
     from slswf.core.geometry import DiscStamps, Grid, disc_union_area
 
