@@ -237,15 +237,13 @@ def test_a_window_over_gaps_only_reflects_nothing():
 def test_the_models_of_one_bed_share_one_ray_cast(monkeypatch):
     """A sweep's cases run on one bed: the second model on it takes the first's ray cast (read-only,
     shared) instead of casting again; a bed with one sphere moved is cast anew."""
-    from collections import OrderedDict
-
     from slswf import model as model_mod
     from slswf.core import geometry
     from slswf.core.geometry import ray_cast
 
     calls = []
     monkeypatch.setattr(model_mod, "ray_cast", lambda *a: calls.append(1) or ray_cast(*a))
-    monkeypatch.setattr(geometry, "_KEPT", OrderedDict())
+    monkeypatch.setattr(geometry, "_KEPT", {})
     s = make_scene(bed={"length": 0.6e-3, "width": 0.4e-3}, laser={"path": [[0.1e-3, 0.2e-3], [0.5e-3, 0.2e-3]]}, effects=effects("laser"))
     g = np.stack(np.meshgrid(np.arange(5), np.arange(3), indexing="ij"), axis=-1).reshape(-1, 2)
     xyz = np.c_[(g + 0.7) * 0.9e-4, np.full(len(g), 50e-6)]  # discs that overlap seen from above
@@ -258,3 +256,8 @@ def test_the_models_of_one_bed_share_one_ray_cast(monkeypatch):
     third = Model(s, bed_mod.from_arrays(moved, np.full(len(g), 50e-6), 1000.0))
     assert (third.owner == 0).sum() > (first.owner == 0).sum() and len(calls) == 2
     np.testing.assert_array_equal(third.owner, ray_cast(third.grid, moved, third.bed.radius))
+    wider = make_scene(bed={"length": 0.6e-3, "width": 0.5e-3}, laser={"path": [[0.1e-3, 0.2e-3], [0.5e-3, 0.2e-3]]}, effects=effects("laser"))
+    fourth = Model(wider, bed)  # the first bed again, on another grid: cast anew
+    assert fourth.grid != first.grid and fourth.owner.shape != first.owner.shape and len(calls) == 3
+    stamps = geometry.kept("stamps", first.grid, xyz, bed.radius, lambda: geometry.DiscStamps(first.grid, xyz, bed.radius))
+    assert not any(a.flags.writeable for a in (stamps.particle, stamps.pixel, stamps.start, stamps._pixel_top()))

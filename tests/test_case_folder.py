@@ -329,6 +329,9 @@ def test_ray_cast_sees_the_highest_sphere_over_each_pixel_across_chunks_and_ties
     assert (tied.sum(axis=1) > 1).sum() > 10  # the lattice's ties are there
     for chunk in (20000, 7, 1):
         np.testing.assert_array_equal(ray_cast(grid, xyz, r, chunk).ravel(), expected)
+    # a chunk whose particles all lie off the grid sees nothing (the sort of the hits raised IndexError)
+    off = np.r_[xyz, [[5e-3, 5e-3, 5e-5]]]
+    np.testing.assert_array_equal(ray_cast(grid, off, np.r_[r, 50e-6], 1).ravel(), expected)
 
 
 def test_disc_stamps_give_the_union_area_of_any_subset_the_owners_and_the_surface():

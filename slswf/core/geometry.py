@@ -3,7 +3,6 @@ a union of projected discs. One grid serves both, so lit areas tile the bed top 
 from __future__ import annotations
 
 import hashlib
-from collections import OrderedDict
 from dataclasses import dataclass
 from typing import Any, Callable
 
@@ -123,6 +122,8 @@ class DiscStamps:
         self._top = np.concatenate([p[2] for p in parts]) if parts else np.zeros(0)  # where the ray meets the sphere
         # _stamp yields the pixels particle by particle: particle i's are start[i]:start[i + 1]
         self.start = np.searchsorted(self.particle, np.arange(self.n + 1))
+        for a in (self.particle, self.pixel, self._top, self.start):  # shared by the cases of a bed (kept)
+            a.setflags(write=False)
 
     def pixels(self, chosen: np.ndarray) -> np.ndarray:
         """The flat pixels of the discs of the particles where `chosen` (bool, by particle) is set,
@@ -160,7 +161,7 @@ class DiscStamps:
         if not hasattr(self, "_pixel_top_cache"):
             top = np.full(self.grid.nx * self.grid.ny, -np.inf)
             np.maximum.at(top, self.pixel, self._top)
-            self._pixel_top_cache = top
+            self._pixel_top_cache = read_only(top)
         return self._pixel_top_cache
 
     def owner(self) -> np.ndarray:
@@ -287,23 +288,22 @@ def voronoi_solid_fraction(xyz: np.ndarray, r: np.ndarray, which: np.ndarray) ->
     return (solid / vol if vol > 0 else None), len(used)
 
 
-_KEPT: OrderedDict[tuple, Any] = OrderedDict()  # the last bed's top views in this process
-KEPT = 2  # one bed's ray cast and disc pixels: 26 and 308 MB on a 99 405-particle bed
+_KEPT: dict[str, tuple[tuple, Any]] = {}  # kind -> (key, result): the last bed's, per kind, in this process
 
 
 def kept(kind: str, grid: Grid, xyz: np.ndarray, r: np.ndarray, make: Callable[[], Any]) -> Any:
     """make(), or what it gave before for the same kind, grid, positions and radii: the cases of a
     sweep share their bed, and its top view (the ray cast, the discs' pixels) is the same for each
-    of them. Keyed by a digest of the positions and radii (ms at 1e5 particles); the result is
-    shared, so it must not be changed (read_only)."""
+    of them. Keyed by a digest of the positions and radii (ms at 1e5 particles); one result per
+    kind is kept, the last bed's (the ray cast and the discs' pixels of a 99 405-particle bed: 26
+    and 308 MB, held while the process lives). The result is shared: it must be read-only."""
     digest = hashlib.blake2b(np.ascontiguousarray(xyz, float).tobytes() + np.ascontiguousarray(r, float).tobytes(), digest_size=16)
-    key = (kind, grid, digest.hexdigest())
-    if key in _KEPT:
-        _KEPT.move_to_end(key)
-        return _KEPT[key]
-    value = _KEPT[key] = make()
-    while len(_KEPT) > KEPT:
-        _KEPT.popitem(last=False)
+    key = (grid, digest.hexdigest())
+    have = _KEPT.get(kind)
+    if have is not None and have[0] == key:
+        return have[1]
+    value = make()
+    _KEPT[kind] = (key, value)
     return value
 
 
