@@ -195,15 +195,23 @@ def draw(case: Case, ts: pd.DataFrame, skip: frozenset[str] = frozenset()) -> di
     return {name: fig for name, fig in drawn.items() if fig is not None}
 
 
-def case_figures(case: Case, ts: pd.DataFrame, skip: frozenset[str] = frozenset()) -> list[Path]:
-    """The case's figures (none with output.figures = false; none named in `skip`) and its movie
-    (output.movie)."""
-    o = case.scene.output
-    if not (o.figures or o.movie):
+def save_figures(case: Case, ts: pd.DataFrame, skip: frozenset[str] = frozenset()) -> list[Path]:
+    """The case's PNG figures but those named in `skip`, saved in its figures/ folder (none with
+    output.figures = false)."""
+    if not case.scene.output.figures:
         return []
     out = case.folder / "figures"
     out.mkdir(exist_ok=True)
-    figs = [save(fig, out / name) for name, fig in draw(case, ts, skip).items()] if o.figures else []
+    return [save(fig, out / name) for name, fig in draw(case, ts, skip).items()]
+
+
+def case_figures(case: Case, ts: pd.DataFrame, skip: frozenset[str] = frozenset()) -> list[Path]:
+    """The case's figures (none with output.figures = false; none named in `skip`) and its movie
+    (output.movie)."""
+    figs = save_figures(case, ts, skip)
     if case.scene.output.movie:
-        figs.append(temperature_movie(case, out / "temperature_field.gif"))
-    return [f for f in figs if f is not None]
+        (case.folder / "figures").mkdir(exist_ok=True)
+        movie = temperature_movie(case, case.folder / "figures" / "temperature_field.gif")
+        if movie is not None:
+            figs.append(movie)
+    return figs

@@ -26,7 +26,6 @@ from . import report, sweep_report
 from .analysis import Case
 from .casefolder import atomic_write, claim, exclusive, failed_summary, read_summary, write_json
 from .core.errors import Interrupted, SceneError
-from .core.figures import save
 from .core.progress import bar as progress_bar
 from .core.paths import check_path
 from .effects import REGISTRY
@@ -174,9 +173,8 @@ def _draw_missing_figures(folder: Path, scene: scene_mod.Scene, skip: frozenset[
     missing = set(sweep_report.SHOWN_FOR_EVERY_CASE) - skip - have
     if not scene.output.figures or not missing:
         return
-    drawn = report.draw(Case(folder), pd.read_csv(folder / "timeseries.csv"), skip=frozenset(report.FIGURES) - missing)
-    (folder / "figures").mkdir(exist_ok=True)
-    added = [str(save(fig, folder / "figures" / name).relative_to(folder)) for name, fig in drawn.items()]
+    drawn = report.save_figures(Case(folder), pd.read_csv(folder / "timeseries.csv"), skip=frozenset(report.FIGURES) - missing)
+    added = [str(p.relative_to(folder)) for p in drawn]
     write_json(folder / "summary.json", {**summary, "figures": summary.get("figures", []) + added})
 
 

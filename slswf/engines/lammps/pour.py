@@ -134,6 +134,7 @@ def pour(scene: Scene, work: Path, progress: bool) -> dict:
     settled = False
     dragged = "drag" in params  # until 99 % are at rest under the drag; then to the rest criterion without it
     t_drag_off = None
+    set_up = True  # the next run sets up (the first, and the first after the unfix: run.rst)
     with working_directory(work):
         lmp = new_lammps(log="log.bed.lammps")
         try:
@@ -142,7 +143,8 @@ def pour(scene: Scene, work: Path, progress: bool) -> dict:
             what = "settling deposited bed" if scene.bed.packing == "deposited" else "pouring bed"
             bar = progress_bar(t_max, what, "s simulated", enabled=progress, cap=True)
             while t < t_max:
-                lmp.command(f"run {chunk}" + (" pre no post no" if t > 0 and t != t_drag_off else ""))  # set up again after the unfix
+                lmp.command(f"run {chunk}" + ("" if set_up else " pre no post no"))
+                set_up = False
                 t += chunk * params["timestep"]
                 v = lmp.numpy.extract_atom("v")[: lmp.extract_setting("nlocal")]
                 speed = np.sqrt((v * v).sum(axis=1))
@@ -155,7 +157,7 @@ def pour(scene: Scene, work: Path, progress: bool) -> dict:
                     # the bulk is at rest: the few still moving (a sphere rolling off an unstable
                     # spot near the top) do so faster without the drag
                     lmp.command("unfix drag")
-                    dragged, t_drag_off = False, t
+                    dragged, t_drag_off, set_up = False, t, True
                     t_min = t + CONFIRM_CONTACT_TIMES * params["contact_time"]
                 elif t > t_min and vmax < v_rest:
                     settled = True
