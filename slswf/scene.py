@@ -68,9 +68,9 @@ class BedBase(_Model):
     radius_min: Annotated[float | None, _si("length"), Field(gt=0)] = None
     radius_max: Annotated[float | None, _si("length"), Field(gt=0)] = None
     radius_sigma: Annotated[float, Field(ge=0, le=2)] = 0.0  # std of ln(r), lognormal only
-    # poured: a loose lattice falls and settles in LAMMPS (slow: minutes at 1e4 particles);
-    # deposited: dropped and rolled into a packing, then settled in LAMMPS (seconds)
-    packing: Literal["poured", "deposited"] = "poured"
+    # deposited: dropped and rolled into a packing, then settled in LAMMPS (seconds; the default);
+    # poured: a loose lattice falls and settles in LAMMPS (slow: minutes at 1e4 particles)
+    packing: Literal["poured", "deposited"] = "deposited"
     temperature: Temperature = 446.15
     max_particles: Annotated[int, Field(gt=0)] = 200_000  # guard against a bed that cannot run here
 

@@ -57,7 +57,7 @@ def effects(*names):
 
 
 def small_bed_fields(**kw):
-    """A tiny poured bed: tens of particles, seconds to pour."""
+    """A tiny bed (deposited, the default packing, unless `packing` is given): tens of particles, seconds to make."""
     base = {"length": 0.6e-3, "width": 0.6e-3, "thickness": 0.2e-3, "particle_radius": 50e-6}
     base.update(kw)
     return base

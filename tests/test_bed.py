@@ -15,7 +15,7 @@ from .conftest import make_scene, small_bed_fields
 
 @pytest.fixture(scope="module")
 def poured():
-    s = make_scene(bed=small_bed_fields(thickness=0.25e-3), laser={"path": [[0.1e-3, 0.3e-3], [0.5e-3, 0.3e-3]]})
+    s = make_scene(bed=small_bed_fields(thickness=0.25e-3, packing="poured"), laser={"path": [[0.1e-3, 0.3e-3], [0.5e-3, 0.3e-3]]})
     return s, build(s)
 
 
@@ -41,10 +41,13 @@ def test_bed_is_cached_by_parameters_and_seed(poured):
     assert time.perf_counter() - t < 2.0
     assert again.folder == b.folder
     np.testing.assert_array_equal(again.xyz, b.xyz)
-    other = make_scene(bed=small_bed_fields(thickness=0.25e-3), seed=2, laser={"path": [[0.1e-3, 0.3e-3], [0.5e-3, 0.3e-3]]})
+    path = {"path": [[0.1e-3, 0.3e-3], [0.5e-3, 0.3e-3]]}
+    other = make_scene(bed=small_bed_fields(thickness=0.25e-3, packing="poured"), seed=2, laser=path)
     assert bed_mod.bed_key(other) != bed_mod.bed_key(s)
+    deposited = make_scene(bed=small_bed_fields(thickness=0.25e-3), laser=path)  # the default packing
+    assert deposited.bed.packing == "deposited" and bed_mod.bed_key(deposited) != bed_mod.bed_key(s)
     # laser and effect settings do not change the bed: a power sweep shares one bed
-    hot = make_scene(bed=small_bed_fields(thickness=0.25e-3), laser={"power": 2.0, "path": [[0.1e-3, 0.3e-3], [0.5e-3, 0.3e-3]]})
+    hot = make_scene(bed=small_bed_fields(thickness=0.25e-3, packing="poured"), laser={"power": 2.0, **path})
     assert bed_mod.bed_key(hot) == bed_mod.bed_key(s)
 
 

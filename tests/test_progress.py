@@ -61,7 +61,7 @@ def test_not_a_terminal_means_lines_and_quiet_means_nothing():
 
 
 def test_a_cold_sweep_piped_to_a_file_writes_a_few_lines(tmp_path):
-    """The whole progress of a cold sweep (pour and cases) in a log: at most ~10 pour lines and one
+    """The whole progress of a cold sweep (bed and cases) in a log: at most ~10 pour lines and one
     per case, no carriage-return redraws."""
     slswf = shutil.which("slswf", path=str(Path(sys.executable).parent)) or "slswf"
     env = {"SLSWF_CACHE": str(tmp_path / "cache"), "PATH": str(Path(sys.executable).parent) + ":/usr/bin:/bin", "HOME": str(tmp_path)}
@@ -71,7 +71,7 @@ def test_a_cold_sweep_piped_to_a_file_writes_a_few_lines(tmp_path):
     assert res.returncode == 0, res.stderr
     lines = res.stderr.splitlines()
     assert "\r" not in res.stderr
-    assert any(ln.startswith("pouring bed:") for ln in lines), res.stderr
+    assert any(ln.startswith("settling deposited bed:") for ln in lines), res.stderr  # the default packing
     assert [ln.split(",")[0] for ln in lines if ln.startswith("sweep:")] == ["sweep:  50% 1/2 case", "sweep: 100% 2/2 case"]
     assert len(lines) <= 13, res.stderr
 

@@ -394,7 +394,9 @@ def test_a_cold_bed_heated_by_its_surroundings_closes_its_ledger(tmp_path):
     no laser to speak of (absorptivity 1.4e-263), a bed at 1 K warmed by the plate, convection and
     radiation. The ledger should close to round-off like every other scene's."""
     res = CliRunner().invoke(main, ["run", "--quiet", "--out", str(tmp_path / "case"), *SMALL, "--set", "effects.melting=false",
-                                    "--set", "bed.temperature=1.0", "--set", "material.absorptivity=1.4206811936479635e-263"])
+                                    "--set", "bed.temperature=1.0", "--set", "material.absorptivity=1.4206811936479635e-263",
+                                    # the bed and contacts it was found on (the scene's before the deposited default)
+                                    "--set", 'bed.packing="poured"', "--set", "material.contact_radius_ratio=0.4"])
     assert res.exit_code == 0, res.output + res.stderr
     summary = json.loads((tmp_path / "case" / "summary.json").read_text())
     assert summary["energy"]["balance_error"] < 1e-6, summary["energy"]
