@@ -103,7 +103,7 @@ def check_size(scene: Scene) -> None:
 def sample_radii(scene: Scene, rng: np.random.Generator, thickness: float | None = None) -> np.ndarray:
     """Radii of the bed's distribution that fill 0.58 of the bed (or of a layer `thickness` thick)."""
     b = scene.bed
-    target = 0.58 * b.length * b.width * (b.thickness if thickness is None else thickness)  # solid volume of a random poured packing
+    target = 0.58 * b.length * b.width * (b.thickness if thickness is None else thickness)  # solid volume of a random packing
     out: list[np.ndarray] = []
     vol = 0.0
     while vol < target:
@@ -217,7 +217,7 @@ def cached(scene: Scene, cache: Path | None = None) -> BedData | None:
     try:
         return load(folder)
     except CorruptBed as e:
-        print(f"warning: the cached bed {folder} is corrupt ({e}); pouring it again", file=sys.stderr)
+        print(f"warning: the cached bed {folder} is corrupt ({e}); making it again", file=sys.stderr)
         shutil.rmtree(folder, ignore_errors=True)
         return None
 

@@ -39,7 +39,7 @@ RUN_FILES = ["timeseries.csv", "tracks.csv", "ledger.csv", "particles.csv", "dum
 def prepare(scene: Scene, bed: bed_mod.BedData | None = None, progress: bool = False,
             initial_temperature=None, engine: str = "lammps") -> tuple[Model, Timestep]:
     """Everything that can refuse the scene, before any file is written (a refusal that needs no
-    bed comes before the bed is poured)."""
+    bed comes before the bed is made)."""
     check_scene(scene)
     engine_cls = engine_class(engine)
     refuse_unsupported(engine_cls, scene)
@@ -202,7 +202,7 @@ def summarise(out: Path, info: dict, model: Model, ts: Timestep, engine: str = "
     if scene.output.vtk:
         summary["vtk"] = [str(p.relative_to(out)) for p in vtk_series.write(case)]
     t_end = time.perf_counter()
-    # where the time went: bed (poured or read), prepare (model, limits, calibration), engine, analysis
+    # where the time went: bed (made or read), prepare (model, limits, calibration), engine, analysis
     # (dump, timeseries, summary), figures (with the movie and the VTK series when asked)
     summary["timing"] = {"bed_s": model.timing.get("bed_s"), "prepare_s": model.timing.get("prepare_s"),
                          "engine_s": model.timing.get("engine_s", info["wall_time_s"]),

@@ -204,7 +204,7 @@ def run(scene_path: str | None, out: Path, points: list[Point], scenes: list[sce
 
 def _run(out: Path, points: list[Point], scenes: list[scene_mod.Scene], jobs: int | None, force: bool, progress: bool,
          skip: frozenset[str]) -> pd.DataFrame:
-    for s in scenes:  # what the scene alone shows wrong, at any grid point, before any bed is poured
+    for s in scenes:  # what the scene alone shows wrong, at any grid point, before any bed is made
         check_scene(s)
     pending = [(p, s) for p, s in zip(points, scenes) if force or not _finished(out / p.folder_name, s)]
     waiting = {p.folder_name for p, _ in pending}
@@ -223,7 +223,7 @@ def _run(out: Path, points: list[Point], scenes: list[scene_mod.Scene], jobs: in
     with _workers_without_the_main_script(), ProcessPoolExecutor(max_workers=jobs, mp_context=get_context("spawn"),
                                                                  initializer=_warm_worker) as pool:
         try:
-            for _ in range(jobs):  # start every worker now: their imports (2 s each) overlap the pour below
+            for _ in range(jobs):  # start every worker now: their imports (2 s each) overlap making the bed below
                 pool.submit(_ready)
             beds, todo = _beds_and_folders(out, scenes, pending, progress)
             bar = progress_bar(len(points), "sweep", "case", enabled=progress, initial=len(points) - len(todo))
@@ -249,7 +249,7 @@ def _run(out: Path, points: list[Point], scenes: list[scene_mod.Scene], jobs: in
 
 def _beds_and_folders(out: Path, scenes: list[scene_mod.Scene], pending: list[tuple[Point, scene_mod.Scene]],
                       progress: bool) -> tuple[dict[str, bed_mod.BedData], list]:
-    """Each distinct bed, poured once (or loaded from the cache) before any case runs; the
+    """Each distinct bed, made once (or loaded from the cache) before any case runs; the
     refusal of an unstable explicit step at any grid point; then the case folders to run, claimed
     (a failure is recorded there too)."""
     beds: dict[str, bed_mod.BedData] = {}

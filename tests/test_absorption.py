@@ -77,19 +77,19 @@ def test_absorption_column_of_spheres_decays_geometrically():
 
 
 @pytest.fixture(scope="module")
-def poured():
+def settled_bed():
     s = make_scene(bed={"length": 0.8e-3, "width": 0.6e-3, "thickness": 0.3e-3}, laser={"path": [[0.65e-3, 0.3e-3], [0.15e-3, 0.3e-3]]})
     return build_bed(s)
 
 
-def test_absorption_opaque_limit_is_the_surface_model(poured):
+def test_absorption_opaque_limit_is_the_surface_model(settled_bed):
     """alpha -> infinity: the first sphere a ray meets takes all that enters: the surface model,
     particle by particle."""
     s = volumetric(1e12, bed={"length": 0.8e-3, "width": 0.6e-3, "thickness": 0.3e-3},
                    laser={"path": [[0.65e-3, 0.3e-3], [0.15e-3, 0.3e-3]], "radius": 100e-6})
-    m = Model(s, poured)
-    vol = VolumetricExposure(m.grid, poured.xyz, poured.radius, A, 1e12)
-    surf = SurfaceExposure(m.owner, A, poured.n)
+    m = Model(s, settled_bed)
+    vol = VolumetricExposure(m.grid, settled_bed.xyz, settled_bed.radius, A, 1e12)
+    surf = SurfaceExposure(m.owner, A, settled_bed.n)
     src = LaserSource(m)
     for t in (0.0, 0.4e-3, 0.9e-3):
         box, q = src.window(t)
@@ -99,7 +99,7 @@ def test_absorption_opaque_limit_is_the_surface_model(poured):
         assert t_v == pytest.approx(t_s, rel=1e-6) and r_v == pytest.approx(r_s, rel=1e-12)
 
 
-def test_absorption_energy_closes_on_a_poured_bed(poured, tmp_path):
+def test_absorption_energy_closes_on_a_settled_bed(settled_bed, tmp_path):
     """absorbed + transmitted + reflected (+ what falls beyond the bed) = P t to 1e-9, and deeper
     particles take part: the penetration depth exceeds the surface model's."""
     base = dict(bed={"length": 0.8e-3, "width": 0.6e-3, "thickness": 0.3e-3}, effects=effects("laser", "conduction"),
@@ -107,7 +107,7 @@ def test_absorption_energy_closes_on_a_poured_bed(poured, tmp_path):
     out = {}
     for mode in ("surface", "volumetric"):
         s = make_scene(**{**base, "laser": {**base["laser"], "absorption": mode}}, material={"absorption_coefficient": 5e3})
-        summary = case.run(s, tmp_path / mode, bed=poured, prepared=case.prepare(s, bed=poured))
+        summary = case.run(s, tmp_path / mode, bed=settled_bed, prepared=case.prepare(s, bed=settled_bed))
         assert summary["status"] == "ok", summary.get("error")
         e = summary["energy"]
         total = e["laser_absorbed_J"] + e["laser_transmitted_J"] + e["laser_reflected_J"] + e["laser_outside_J"]
@@ -138,7 +138,7 @@ def test_absorption_needs_a_coefficient_and_the_lammps_engine():
 
 @pytest.mark.slow
 def test_absorption_peak_converges_in_particle_size(tmp_path):
-    """The adiabatic pass on poured beds of 50, 35 and 25 um particles: with surface absorption the
+    """The adiabatic pass on beds of 50, 35 and 25 um particles (deposited, the default): with surface absorption the
     peak rise scales as 1/r (the beam heats only the particles it sees); with the light absorbed
     over a few diameters it hardly depends on the particle size."""
     rises = {}
@@ -154,7 +154,7 @@ def test_absorption_peak_converges_in_particle_size(tmp_path):
     surface = [rises["surface", r] / rises["surface", 25e-6] for r in (50e-6, 35e-6)]
     vol = [rises["volumetric", r] / rises["volumetric", 25e-6] for r in (50e-6, 35e-6)]
     assert surface[0] < 0.55 and surface[1] < 0.75  # about r_25 / r: 0.5 and 0.71
-    assert all(abs(v - 1) < 0.15 for v in vol), vol  # measured -11.1 % and -4.4 % (alpha 5e3: -15.0, -5.8)
+    assert all(abs(v - 1) < 0.15 for v in vol), vol  # measured -9.9 % and -3.7 % (on poured beds -8.2 and -3.5)
 
 
 class Gathers:
@@ -189,14 +189,14 @@ def test_absorption_a_moving_bed_is_seen_anew_each_output(mode):
     assert after[1] == pytest.approx(before[0], rel=1e-9) and after[0] < 1e-6 * after[1]
 
 
-def test_surface_split_of_a_separable_beam_is_the_pixel_sum(poured):
+def test_surface_split_of_a_separable_beam_is_the_pixel_sum(settled_bed):
     """The run-length split (one product per run of one owner along a pixel row) gives what the
     pixel-by-pixel split gives for q = outer(gx, gy), shadowing included, also for windows cut by
     the bed's edges."""
     s = make_scene(bed={"length": 0.8e-3, "width": 0.6e-3, "thickness": 0.3e-3},
                    laser={"path": [[0.65e-3, 0.3e-3], [0.15e-3, 0.3e-3]], "radius": 100e-6})
-    m = Model(s, poured)
-    surf = SurfaceExposure(m.owner, A, poured.n)
+    m = Model(s, settled_bed)
+    surf = SurfaceExposure(m.owner, A, settled_bed.n)
     g = m.grid
     rng = np.random.default_rng(3)
     boxes = [(0, g.nx, 0, g.ny), (0, 7, g.ny - 9, g.ny), (g.nx // 3, g.nx // 2, 2, g.ny // 2)]
@@ -210,9 +210,9 @@ def test_surface_split_of_a_separable_beam_is_the_pixel_sum(poured):
         lit.append(a_px.sum() > 0)
         # two ranks, each with half the particles in its own order: each takes its own particles'
         # share, and the ranks' shares of the transmitted and reflected power add up to the window's
-        ids = rng.permutation(poured.n)
+        ids = rng.permutation(settled_bed.n)
         t_sum = r_sum = 0.0
-        for rows in (ids[: poured.n // 2], ids[poured.n // 2:]):
+        for rows in (ids[: settled_bed.n // 2], ids[settled_bed.n // 2:]):
             a_rank, t_rank, r_rank = surf.split_separable(i0, i1, j0, j1, gx, gy, rows)
             np.testing.assert_allclose(a_rank, a_px[rows], rtol=1e-12, atol=1e-14 * a_px.max())
             t_sum, r_sum = t_sum + t_rank, r_sum + r_rank

@@ -1,4 +1,4 @@
-"""The poured bed: a real packing at rest, its statistics, and the cache."""
+"""Beds: the pour and the deposition, real packings at rest, their statistics, and the cache."""
 from __future__ import annotations
 
 import time

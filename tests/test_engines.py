@@ -122,7 +122,7 @@ def test_liggghts_conductance_mapping_on_two_spheres_and_the_plate(hand_bed, tmp
 
 
 @needs_liggghts
-def test_liggghts_agrees_with_lammps_on_a_poured_bed(tmp_path):
+def test_liggghts_agrees_with_lammps_on_a_settled_bed(tmp_path):
     """With the paper's beam (r_l = 4 particle radii): LIGGGHTS integrates the Gaussian over each
     visible area to second order, the others over pixels; they agree within 1 % on the peak."""
     s = make_scene(bed={"length": 1.4e-3, "width": 1.0e-3, "thickness": 0.25e-3},

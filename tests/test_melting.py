@@ -154,7 +154,7 @@ def test_melting_two_spheres_relax_to_the_enthalpy_weighted_equilibrium(hand_bed
 
 
 def test_melting_adiabatic_pass_each_enthalpy_is_what_it_absorbed(tmp_path):
-    """Laser only on a poured bed: every particle's final temperature is the curve's at h0 + E_i/m_i,
+    """Laser only on a settled bed: every particle's final temperature is the curve's at h0 + E_i/m_i,
     E_i its absorbed energy summed step by step from the beam's law."""
     s = make_scene(bed={"length": 0.8e-3, "width": 0.6e-3, "thickness": 0.2e-3},
                    laser={"path": [[0.65e-3, 0.3e-3], [0.15e-3, 0.3e-3]], "radius": 100e-6, "power": 3.0},

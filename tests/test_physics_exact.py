@@ -1,4 +1,4 @@
-"""Physics against exact answers (docs/physics.md, "Verification"), on tiny hand-made or poured beds."""
+"""Physics against exact answers (docs/physics.md, "Verification"), on tiny hand-made or settled (deposited or poured) beds."""
 from __future__ import annotations
 
 import math
@@ -124,7 +124,7 @@ def test_adiabatic_single_pass_peak(hand_bed, tmp_path):
     assert peak == pytest.approx(dT_pixels, rel=1e-5)
 
 
-def test_laser_energy_on_poured_bed(tmp_path):
+def test_laser_energy_on_a_settled_bed(tmp_path):
     """A beam wholly over the bed deposits absorptivity x power per second, whatever the particle size."""
     s = make_scene(bed={"length": 1.0e-3, "width": 1.0e-3, "thickness": 0.4e-3},
                    laser={"path": [[0.45e-3, 0.5e-3], [0.55e-3, 0.5e-3]], "radius": 120e-6, "speed": 0.1},

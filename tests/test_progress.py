@@ -61,7 +61,7 @@ def test_not_a_terminal_means_lines_and_quiet_means_nothing():
 
 
 def test_a_cold_sweep_piped_to_a_file_writes_a_few_lines(tmp_path):
-    """The whole progress of a cold sweep (bed and cases) in a log: at most ~10 pour lines and one
+    """The whole progress of a cold sweep (bed and cases) in a log: at most ~10 lines for the bed and one
     per case, no carriage-return redraws."""
     slswf = shutil.which("slswf", path=str(Path(sys.executable).parent)) or "slswf"
     env = {"SLSWF_CACHE": str(tmp_path / "cache"), "PATH": str(Path(sys.executable).parent) + ":/usr/bin:/bin", "HOME": str(tmp_path)}

@@ -176,8 +176,8 @@ def test_sweep_killed_mid_run_then_rerun_completes(tmp_path):
         assert (tmp_path / name / "summary.json").stat().st_mtime_ns == stamp
 
 
-def test_a_parallel_sweeps_workers_start_before_its_bed_is_poured(tmp_path, monkeypatch):
-    """The workers' imports overlap the pour: both worker processes exist when the bed is built,
+def test_a_parallel_sweeps_workers_start_before_its_bed_is_made(tmp_path, monkeypatch):
+    """The workers' imports overlap making the bed: both worker processes exist when the bed is built,
     and they ignore Ctrl-C while idle (the sweep's process takes it)."""
     import multiprocessing
     import signal

@@ -258,7 +258,7 @@ def test_a_row_from_another_scene_is_not_reported_as_ok(tmp_path):
 
 # --- 9: the bed cache ------------------------------------------------------------------------------
 
-def test_a_corrupt_cached_bed_is_poured_again(tmp_path, capfd):
+def test_a_corrupt_cached_bed_is_made_again(tmp_path, capfd):
     from slswf.engines.lammps.pour import build
 
     s = make_scene(bed={"length": 0.4e-3, "width": 0.4e-3, "thickness": 0.15e-3}, seed=4242,

@@ -210,7 +210,7 @@ class Effect:
         return []
 
     def scene_limits(self, scene: Any) -> list[Limit]:
-        """Limits known from the scene alone (checked before a bed is poured)."""
+        """Limits known from the scene alone (checked before a bed is made)."""
         return []
 
     def conductance(self, model: "Model", ctx: LimitContext) -> np.ndarray | None:

@@ -9,7 +9,7 @@ from .checkpoint import FOLDER as CHECKPOINT_FOLDER, load as load_checkpoint, re
 from .driver import run as run_engine
 from .lammps.engine import LammpsEngine
 from .lammps.mpi import mpi_rank, mpiexec_path, preload as preload_lammps, world_size
-from .lammps.pour import build as build_bed  # beds are poured with LAMMPS, whichever engine runs the case
+from .lammps.pour import build as build_bed  # beds are settled in LAMMPS (deposited or poured), whichever engine runs the case
 from .lammps.recoat import speed_limit as spread_speed_limit, spread as spread_layer  # and layers spread by a blade in LAMMPS
 from .liggghts import LiggghtsEngine
 from .reference import ReferenceEngine
