@@ -303,3 +303,27 @@ def test_ctrl_c_inside_the_callback_stops_the_run(hand_bed, tmp_path, monkeypatc
     _failing_law(monkeypatch, KeyboardInterrupt(), after=3)
     with pytest.raises(KeyboardInterrupt):
         case.run(s, tmp_path / "case", bed=bed)
+
+
+@pytest.mark.parametrize("delay", [0.35, 0.6, 0.85])
+def test_ctrl_c_while_lammps_runs_its_own_code_stops_the_run(tmp_path, capfd, delay):
+    """A Ctrl-C that arrives while LAMMPS runs its C code is raised as Python next runs: as fix
+    external's callback is entered, before its `try`, where ctypes printed it ("Exception ignored
+    on calling ctypes callback function") and LAMMPS ran on, the interrupt lost. A real SIGINT at
+    a moment of the run (most of a step on this bed is LAMMPS' own: the dump and its neighbour
+    work) must stop the run as KeyboardInterrupt, with nothing printed."""
+    import os
+    import signal
+    import threading
+
+    s = make_scene(bed={"length": 1.2e-3, "width": 0.8e-3, "thickness": 0.3e-3}, laser={"path": [[1.0e-3, 0.4e-3], [0.2e-3, 0.4e-3]]},
+                   numerics={"timestep": 2e-6, "cooldown": 0.06}, output={"figures": False})  # ~4 s of run uninterrupted
+    prepared = case.prepare(s)  # the bed and model first: the signal must fall in the run
+    timer = threading.Timer(delay, os.kill, (os.getpid(), signal.SIGINT))
+    timer.start()
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            case.run(s, tmp_path / "case", prepared=prepared)
+    finally:
+        timer.cancel()
+    assert "Exception ignored" not in capfd.readouterr().err

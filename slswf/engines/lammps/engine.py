@@ -13,11 +13,14 @@ term accumulates. Bookkeeping lives in per-atom properties, so LAMMPS reduces it
 carries it with atoms that move."""
 from __future__ import annotations
 
+import signal
 import sys
+import threading
 import traceback
-from contextlib import ExitStack
+from contextlib import ExitStack, contextmanager
 from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
+from typing import Iterator
 
 import numpy as np
 
@@ -273,7 +276,8 @@ class LammpsEngine:
         lmp = self.lmp
         self._views = None  # a run's setup may reallocate per-atom arrays
         try:
-            lmp.command(f"run {steps}" + (" pre no post no" if self._runs and not self.moving else " post no"))
+            with self._ctrl_c_recorded():
+                lmp.command(f"run {steps}" + (" pre no post no" if self._runs and not self.moving else " post no"))
             self._runs += 1
         except Exception as e:  # LAMMPS errors: lost atoms, bad input it found itself
             raise RunError(f"LAMMPS stopped: {str(e).splitlines()[0]}") from None
@@ -282,6 +286,27 @@ class LammpsEngine:
         if lmp.get_natoms() != self.n_total:
             raise RunError(f"lost atoms: {self.n_total - lmp.get_natoms()} of {self.n_total} left the box")
         return self._segment()
+
+    @contextmanager
+    def _ctrl_c_recorded(self) -> Iterator[None]:
+        """While LAMMPS runs, a Ctrl-C is recorded as the callback's error instead of raised where it
+        lands: one that arrives while LAMMPS' C code runs is raised as the callback is entered,
+        before its `try` can catch it, and ctypes prints it and lets LAMMPS go on (a traceback on
+        the terminal, the interrupt lost). The next step's check stops the run on every rank, and
+        `advance` raises it. Only where Ctrl-C would raise (the main thread, Python's handler)."""
+        if threading.current_thread() is not threading.main_thread() or signal.getsignal(signal.SIGINT) is not signal.default_int_handler:
+            yield
+            return
+
+        def record(signum, frame):
+            if self._error is None:
+                self._error = KeyboardInterrupt()
+
+        signal.signal(signal.SIGINT, record)
+        try:
+            yield
+        finally:
+            signal.signal(signal.SIGINT, signal.default_int_handler)
 
     def _raise_what_stopped_the_run(self) -> None:
         """Raise, on every rank, what stopped the run (one collective: every rank takes part): an
