@@ -305,19 +305,21 @@ def test_ctrl_c_inside_the_callback_stops_the_run(hand_bed, tmp_path, monkeypatc
         case.run(s, tmp_path / "case", bed=bed)
 
 
-@pytest.mark.parametrize("delay", [0.35, 0.6, 0.85])
+@pytest.mark.filterwarnings("error::pytest.PytestUnraisableExceptionWarning")  # what ctypes printed, as pytest sees it
+@pytest.mark.parametrize("delay", [0.3, 0.5, 0.7, 0.9])
 def test_ctrl_c_while_lammps_runs_its_own_code_stops_the_run(tmp_path, capfd, delay):
     """A Ctrl-C that arrives while LAMMPS runs its C code is raised as Python next runs: as fix
     external's callback is entered, before its `try`, where ctypes printed it ("Exception ignored
     on calling ctypes callback function") and LAMMPS ran on, the interrupt lost. A real SIGINT at
-    a moment of the run (most of a step on this bed is LAMMPS' own: the dump and its neighbour
-    work) must stop the run as KeyboardInterrupt, with nothing printed."""
+    a moment of a run must stop it as KeyboardInterrupt, with nothing printed. With mechanics on,
+    about two thirds of a step is LAMMPS' own (contact forces): on the code before this test, two
+    of three runs of the four delays failed."""
     import os
     import signal
     import threading
 
     s = make_scene(bed={"length": 1.2e-3, "width": 0.8e-3, "thickness": 0.3e-3}, laser={"path": [[1.0e-3, 0.4e-3], [0.2e-3, 0.4e-3]]},
-                   numerics={"timestep": 2e-6, "cooldown": 0.06}, output={"figures": False})  # ~4 s of run uninterrupted
+                   numerics={"timestep": 2e-6, "cooldown": 0.015}, output={"figures": False}, effects={"mechanics": True})  # ~5 s of run
     prepared = case.prepare(s)  # the bed and model first: the signal must fall in the run
     timer = threading.Timer(delay, os.kill, (os.getpid(), signal.SIGINT))
     timer.start()

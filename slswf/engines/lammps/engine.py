@@ -37,7 +37,8 @@ from ..records import Guard, Tracker, fused_times, initial_segment
 from .mpi import all_agree, all_min, all_sum, barrier, mpi_rank, new_lammps, working_directory, world_size
 
 TRACKED = ("tpeak", "tpeak_time", "tfused", "bad", "stored")  # slswf's own per-atom properties (run.lmp)
-STOP_ERROR, STOP_FLAGGED, GO = 0, 1, 2  # a step's outcome on a rank; the ranks take the smallest
+# a step's outcome on a rank; the ranks take the smallest (a Ctrl-C on any rank stops all as one)
+STOP_INTERRUPTED, STOP_ERROR, STOP_FLAGGED, GO = 0, 1, 2, 3
 
 
 class LammpsEngine:
@@ -156,7 +157,7 @@ class LammpsEngine:
                 if step <= self._agreed:
                     return  # this step's outcome is agreed: the next step's agreement stops every rank
                 self._agreed = step  # a real step whose agreement is still to come: take part, and stop
-                all_min(STOP_ERROR)
+                all_min(self._stop_code())
             self.lmp.force_timeout()
 
     def _step(self, step: int, nlocal: int) -> None:
@@ -169,14 +170,14 @@ class LammpsEngine:
         if fresh:
             self._last_step = step
             p = s.props
-            mine = STOP_ERROR if self._error is not None else STOP_FLAGGED if self.guard.flag(s.temperature, p["bad"]) else GO
+            mine = self._stop_code() if self._error is not None else STOP_FLAGGED if self.guard.flag(s.temperature, p["bad"]) else GO
             if self.ranks > 1:  # every rank stops at the same step, or the others wait for it
                 self._agreed = step
                 mine = all_min(mine)
             if mine != GO:
                 self._flagged |= mine == STOP_FLAGGED
                 self.lmp.force_timeout()  # the run loop stops after this step (a soft stop)
-                if mine == STOP_ERROR:
+                if mine <= STOP_ERROR:
                     return
             self.tracker.observe(s.temperature, s.t, p["tpeak"], p["tpeak_time"], p["tfused"])
         for law, term, native in self.laws:
@@ -280,6 +281,8 @@ class LammpsEngine:
                 lmp.command(f"run {steps}" + (" pre no post no" if self._runs and not self.moving else " post no"))
             self._runs += 1
         except Exception as e:  # LAMMPS errors: lost atoms, bad input it found itself
+            if isinstance(self._error, KeyboardInterrupt):  # a Ctrl-C in the same run comes first
+                raise self._error from None
             raise RunError(f"LAMMPS stopped: {str(e).splitlines()[0]}") from None
         self.step += steps
         self._raise_what_stopped_the_run()
@@ -299,8 +302,7 @@ class LammpsEngine:
             return
 
         def record(signum, frame):
-            if self._error is None:
-                self._error = KeyboardInterrupt()
+            self._error = KeyboardInterrupt()  # before any law's error: the user asked to stop
 
         signal.signal(signal.SIGINT, record)
         try:
@@ -311,18 +313,22 @@ class LammpsEngine:
     def _raise_what_stopped_the_run(self) -> None:
         """Raise, on every rank, what stopped the run (one collective: every rank takes part): an
         error in the per-step callback on any rank first, else the guard's flag on any particle."""
-        outcome = all_min(STOP_ERROR if self._error is not None else STOP_FLAGGED if self._flagged else GO)
+        outcome = all_min(self._stop_code() if self._error is not None else STOP_FLAGGED if self._flagged else GO)
+        if outcome == STOP_INTERRUPTED:  # on this rank or another: every rank raises it
+            raise self._error if isinstance(self._error, KeyboardInterrupt) else KeyboardInterrupt()
         if outcome == STOP_ERROR:
             self._raise_callback_error()
         if outcome == STOP_FLAGGED:
             self.guard.raise_first(self.gather("d_bad"), self.gather("temperature"), self.step * self.ts.dt)
 
+    def _stop_code(self) -> int:
+        """The outcome code of the error the callback holds (a Ctrl-C, or any other)."""
+        return STOP_INTERRUPTED if isinstance(self._error, KeyboardInterrupt) else STOP_ERROR
+
     def _raise_callback_error(self) -> None:
-        """Raise what the per-step callback raised on this rank or another: a Ctrl-C as it came, any
-        other error as a RunError naming it and where it came from."""
+        """Raise what the per-step callback raised on this rank or another (but a Ctrl-C) as a
+        RunError naming it and where it came from."""
         e = self._error
-        if isinstance(e, KeyboardInterrupt):
-            raise e
         if e is None:
             raise RunError("slswf's per-step callback failed on another MPI rank (its error is in that rank's output)")
         where = traceback.extract_tb(e.__traceback__)[-1] if e.__traceback__ is not None else None
