@@ -260,3 +260,36 @@ def test_deposition_brings_every_sphere_to_rest():
     xyz = deposit(radii, s.bed.length, s.bed.width, rng, report=report)
     assert report == {"redropped_overlapping": 0, "redropped_unfinished": 0}
     assert unheld(xyz, radii, s.bed.length, s.bed.width) == []  # (the 2 left mid-roll before were not held)
+
+
+# a uniform 10-100 um bed: mean radius 5.5 x the smallest (80 particles). The settle's drag of
+# m(mean radius) / (3 t_c) made fix viscous's explicit step on the smallest sphere gamma dt / m = 2.2,
+# unstable above 2: the settle lost atoms in its first chunk
+WIDE = dict(bed=small_bed_fields(length=1.0e-3, width=0.6e-3, thickness=0.3e-3, radius_distribution="uniform",
+                                 radius_min=10e-6, radius_max=100e-6, particle_radius=55e-6),
+            laser={"path": [[0.5e-3, 0.3e-3], [0.2e-3, 0.3e-3]]})
+
+
+def test_the_deposited_settles_drag_is_stable_on_the_smallest_sphere():
+    from slswf.engines.lammps.pour import DRAG_STEP_LIMIT, drag, pour_parameters
+
+    for fields in (WIDE, {"bed": small_bed_fields(), "laser": WIDE["laser"]}):
+        s = make_scene(**fields)
+        r = bed_mod.sample_radii(s, np.random.default_rng(s.seed))
+        p = pour_parameters(s, r)
+        m = s.material.density * 4 / 3 * np.pi * r ** 3
+        gamma = drag(s, r, p["contact_time"], p["timestep"])
+        assert gamma * p["timestep"] / m.min() <= DRAG_STEP_LIMIT * (1 + 1e-12)
+    m_mean = s.material.density * 4 / 3 * np.pi * r.mean() ** 3
+    assert gamma == m_mean / (3.0 * p["contact_time"])  # monodisperse: the drag as it was (the same beds)
+
+
+@pytest.mark.slow
+def test_a_deposited_bed_ten_to_one_settles():
+    s = make_scene(**WIDE)
+    r = bed_mod.sample_radii(s, np.random.default_rng(s.seed))
+    assert r.mean() / r.min() > 5.3  # where the uncapped drag was unstable
+    b = build(s)  # lost atoms before the cap
+    assert b.info["settled"] and b.n == len(r)
+    pairs, delta = b.contacts()
+    assert delta.max() < 0.05 * b.radius.min()

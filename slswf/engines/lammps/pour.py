@@ -33,6 +33,11 @@ POUR_ROLLING_FRICTION = 0.1  # [A] rolling resistance: without it spheres roll o
 # (m of the mean radius): it takes up the compression wave and the roll-outs that otherwise took
 # the settle ~150 contact times; a drag has no force at rest (a packing at rest stays as it is)
 DEPOSITED_DAMPING = 3.0
+# [A] ... but at most gamma = DRAG_STEP_LIMIT m_min / dt: fix viscous's explicit step on the smallest
+# sphere is unstable above gamma dt / m = 2 (a uniform 10-100 um bed, mean radius 5.5 r_min, was at 2.2
+# and lost atoms); the cap leaves monodisperse beds and ratios of mean to smallest radius below 2.5 as
+# they were (gamma dt / m_min = (r_mean / r_min)^3 / 75 at dt = t_c / 25)
+DRAG_STEP_LIMIT = 0.2
 DRAG_OFF_QUANTILE = 0.99  # the drag goes once this share of the spheres is at rest
 CONFIRM_CONTACT_TIMES = 10  # after the drag is removed, the settle runs at least this long without it
 
@@ -98,10 +103,12 @@ def pour_deck(scene: Scene, pour: dict[str, float]) -> str:
     return deck
 
 
-def drag(scene: Scene, radii: np.ndarray, contact_time: float) -> float:
-    """The settle's drag coefficient (kg/s) for a deposited packing: m(mean radius) / (DEPOSITED_DAMPING t_c)."""
+def drag(scene: Scene, radii: np.ndarray, contact_time: float, timestep: float) -> float:
+    """The settle's drag coefficient (kg/s) for a deposited packing: m(mean radius) / (DEPOSITED_DAMPING
+    t_c), at most DRAG_STEP_LIMIT m(smallest radius) / dt, where the step on the smallest sphere is stable."""
     m = scene.material.density * 4.0 / 3.0 * math.pi * float(radii.mean()) ** 3
-    return m / (DEPOSITED_DAMPING * contact_time)
+    m_min = scene.material.density * 4.0 / 3.0 * math.pi * float(radii.min()) ** 3
+    return min(m / (DEPOSITED_DAMPING * contact_time), DRAG_STEP_LIMIT * m_min / timestep)
 
 
 def pour(scene: Scene, work: Path, progress: bool) -> dict:
@@ -118,7 +125,7 @@ def pour(scene: Scene, work: Path, progress: bool) -> dict:
         height = float((xyz0[:, 2] + radii).max() + 4 * radii.max())
         chunk = max(1, int(round(5 * params["contact_time"] / params["timestep"])))
         t_min = 10 * params["contact_time"]
-        params["drag"] = drag(scene, radii, params["contact_time"])
+        params["drag"] = drag(scene, radii, params["contact_time"], params["timestep"])
     else:
         xyz0, height = initial_positions(scene, radii, rng)
         chunk = max(1, int(round(2e-3 / params["timestep"])))
