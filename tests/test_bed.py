@@ -271,17 +271,20 @@ WIDE = dict(bed=small_bed_fields(length=1.0e-3, width=0.6e-3, thickness=0.3e-3, 
 
 
 def test_the_deposited_settles_drag_is_stable_on_the_smallest_sphere():
-    from slswf.engines.lammps.pour import DRAG_STEP_LIMIT, drag, pour_parameters
+    from slswf.engines.lammps.pour import DEPOSITED_DAMPING, DRAG_STEP_LIMIT, drag, pour_parameters
 
-    for fields in (WIDE, {"bed": small_bed_fields(), "laser": WIDE["laser"]}):
+    def terms(fields):
         s = make_scene(**fields)
         r = bed_mod.sample_radii(s, np.random.default_rng(s.seed))
         p = pour_parameters(s, r)
-        m = s.material.density * 4 / 3 * np.pi * r ** 3
-        gamma = drag(s, r, p["contact_time"], p["timestep"])
-        assert gamma * p["timestep"] / m.min() <= DRAG_STEP_LIMIT * (1 + 1e-12)
-    m_mean = s.material.density * 4 / 3 * np.pi * r.mean() ** 3
-    assert gamma == m_mean / (3.0 * p["contact_time"])  # monodisperse: the drag as it was (the same beds)
+        m_min, m_mean = (s.material.density * 4 / 3 * np.pi * x ** 3 for x in (r.min(), r.mean()))
+        return drag(s, r, p["contact_time"], p["timestep"]), m_mean / (DEPOSITED_DAMPING * p["contact_time"]), m_min / p["timestep"]
+
+    gamma, uncapped, per_dt = terms(WIDE)
+    assert uncapped / per_dt > 2  # the drag as it was: unstable on the smallest sphere
+    assert gamma == pytest.approx(DRAG_STEP_LIMIT * per_dt, rel=1e-12) and DRAG_STEP_LIMIT <= 1  # capped, stable, no sign flip
+    gamma, uncapped, per_dt = terms({"bed": small_bed_fields(), "laser": WIDE["laser"]})
+    assert gamma == uncapped and uncapped / per_dt < 0.02  # monodisperse: the drag as it was (the same beds)
 
 
 @pytest.mark.slow

@@ -233,6 +233,48 @@ def test_an_error_in_a_law_on_one_rank_fails_the_case_on_every_rank(tmp_path):
     assert "MPI rank 1: slswf's per-step callback failed" in proc.stderr and "ZeroDivisionError: a law's bug on rank 1" in proc.stderr
 
 
+CTRL_C_ON_RANK_1 = """
+import os, runpy, signal, sys
+from slswf.effects.convection import Convection
+real = Convection.law
+def law(self, model):
+    rate, calls = real(self, model), [0]
+    def interrupted(s):
+        calls[0] += 1
+        if calls[0] == 6 and os.environ.get("PMI_RANK") == "1":
+            os.kill(os.getpid(), signal.SIGINT)  # a Ctrl-C that reaches rank 1 only
+        return rate(s)
+    return interrupted
+Convection.law = law
+sys.argv = ["slswf.hpc.task", sys.argv[1]]
+try:
+    runpy.run_module("slswf.hpc.task", run_name="__main__")
+except KeyboardInterrupt:
+    print(f"rank {os.environ.get('PMI_RANK')}: KeyboardInterrupt", flush=True)
+    sys.exit(130)
+"""
+
+
+def test_a_ctrl_c_on_one_rank_stops_every_rank_as_an_interrupt(tmp_path):
+    """A SIGINT that reaches rank 1 only: both ranks stop at the same step and raise KeyboardInterrupt
+    (rank 0 does not report a failure of rank 1's callback), and nothing waits for ever."""
+    from slswf.engines import mpiexec_path
+
+    if mpiexec_path() is None:
+        pytest.skip("mpiexec of the mpich wheel not found")
+    res = CliRunner().invoke(main, ["run", "--quiet", "--out", str(tmp_path / "one"), *SMALL])
+    assert res.exit_code == 0, res.output + res.stderr
+    two = tmp_path / "two"
+    shutil.copytree(tmp_path / "one", two)
+    (two / "summary.json").unlink()
+    (tmp_path / "ctrl_c.py").write_text(CTRL_C_ON_RANK_1)
+    proc = subprocess.run([str(mpiexec_path()), "-n", "2", sys.executable, str(tmp_path / "ctrl_c.py"), str(two)],
+                          capture_output=True, text=True, timeout=300)
+    assert "rank 0: KeyboardInterrupt" in proc.stdout and "rank 1: KeyboardInterrupt" in proc.stdout, proc.stdout + proc.stderr
+    assert "callback failed" not in proc.stderr and "Exception ignored" not in proc.stderr, proc.stderr
+    assert not (two / "summary.json").exists()  # stopped, not finished or failed: a rerun runs it
+
+
 @needs_slurm
 @pytest.mark.slow
 def test_real_slurm_case_on_two_ranks(tmp_path):

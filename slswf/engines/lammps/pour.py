@@ -36,8 +36,8 @@ DEPOSITED_DAMPING = 3.0
 # [A] ... but at most gamma = DRAG_STEP_LIMIT m_min / dt: fix viscous's explicit step on the smallest
 # sphere is unstable above gamma dt / m = 2 (a uniform 10-100 um bed, mean radius 5.5 r_min, was at 2.2
 # and lost atoms); at most 0.5 the smallest sphere's velocity decays without changing sign, and
-# monodisperse beds and ratios of mean to smallest radius below 3.35 stay as they were
-# (gamma dt / m_min = (r_mean / r_min)^3 / 75 at dt = t_c / 25)
+# monodisperse beds and ratios of mean to smallest radius up to 37.5^(1/3) = 3.347 stay as they were
+# (gamma dt / m_min = (r_mean / r_min)^3 / 75 at dt = t_c / 25; min() returns the drag's own term)
 DRAG_STEP_LIMIT = 0.5
 DRAG_OFF_QUANTILE = 0.99  # the drag goes once this share of the spheres is at rest
 CONFIRM_CONTACT_TIMES = 10  # after the drag is removed, the settle runs at least this long without it
