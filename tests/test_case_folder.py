@@ -294,7 +294,10 @@ def test_summary_says_where_the_time_went(finished):
     timing = json.loads((out / "summary.json").read_text())["timing"]
     assert set(timing) == {"bed_s", "prepare_s", "engine_s", "analysis_s", "figures_s"}
     assert all(isinstance(v, float) and v >= 0 for v in timing.values()), timing
-    assert timing["engine_s"] == pytest.approx(summary["wall_time_s"], rel=0.5)  # the same run, timed around it
+    # engine_s is timed around the engine's whole call (its run, whose wall time is wall_time_s, and the
+    # ledger and particles.csv it writes after): nested intervals, not a ratio of two timings (a ratio
+    # failed in CI on a case whose run took 0.026 s and its files 0.13 s)
+    assert summary["wall_time_s"] <= timing["engine_s"]
     assert timing["figures_s"] > 0  # figures are drawn by default
 
 
