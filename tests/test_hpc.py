@@ -194,27 +194,36 @@ def test_two_ranks_give_the_result_of_one(tmp_path):
     assert (tb["peak_temperature_K"] - ta["peak_temperature_K"]).abs().max() < 1e-9 * ta["peak_temperature_K"].max()
 
 
-FAIL_ON_RANK_1 = """
-import os, runpy, sys
+ON_RANK_1 = """
+import os, runpy, signal, sys
 from slswf.effects.convection import Convection
 real = Convection.law
 def law(self, model):
     rate, calls = real(self, model), [0]
-    def failing(s):
+    def wrapped(s):
         calls[0] += 1
-        if calls[0] > 5 and os.environ.get("PMI_RANK") == "1":
-            raise ZeroDivisionError("a law's bug on rank 1")
+        if {when} and os.environ.get("PMI_RANK") == "1":
+            {do}
         return rate(s)
-    return failing
+    return wrapped
 Convection.law = law
 sys.argv = ["slswf.hpc.task", sys.argv[1]]
-runpy.run_module("slswf.hpc.task", run_name="__main__")
+{run}
 """
+RUN_TASK = 'runpy.run_module("slswf.hpc.task", run_name="__main__")'
+FAIL_ON_RANK_1 = ON_RANK_1.format(when="calls[0] > 5", do='raise ZeroDivisionError("a law\'s bug on rank 1")', run=RUN_TASK)
+CTRL_C_ON_RANK_1 = ON_RANK_1.format(
+    when="calls[0] == 6", do="os.kill(os.getpid(), signal.SIGINT)  # a Ctrl-C that reaches rank 1 only",
+    run=f"""try:
+    {RUN_TASK}
+except KeyboardInterrupt:
+    print(f"rank {{os.environ.get('PMI_RANK')}}: KeyboardInterrupt", flush=True)
+    sys.exit(130)""")
 
 
-def test_an_error_in_a_law_on_one_rank_fails_the_case_on_every_rank(tmp_path):
-    """A law that raises on rank 1 only: both ranks stop at the same step (neither waits for the
-    other for ever) and the case fails, named, instead of finishing with rank 1's heat skipped."""
+def _on_two_ranks(tmp_path: Path, script: str) -> tuple[Path, subprocess.CompletedProcess]:
+    """A case folder prepared by a one-rank run, run again on two ranks by `script` (python SCRIPT
+    CASE_DIR under mpiexec): the folder and the finished process."""
     from slswf.engines import mpiexec_path
 
     if mpiexec_path() is None:
@@ -224,52 +233,26 @@ def test_an_error_in_a_law_on_one_rank_fails_the_case_on_every_rank(tmp_path):
     two = tmp_path / "two"
     shutil.copytree(tmp_path / "one", two)
     (two / "summary.json").unlink()
-    (tmp_path / "fail.py").write_text(FAIL_ON_RANK_1)
-    proc = subprocess.run([str(mpiexec_path()), "-n", "2", sys.executable, str(tmp_path / "fail.py"), str(two)],
+    (tmp_path / "script.py").write_text(script)
+    proc = subprocess.run([str(mpiexec_path()), "-n", "2", sys.executable, str(tmp_path / "script.py"), str(two)],
                           capture_output=True, text=True, timeout=300)
+    return two, proc
+
+
+def test_an_error_in_a_law_on_one_rank_fails_the_case_on_every_rank(tmp_path):
+    """A law that raises on rank 1 only: both ranks stop at the same step (neither waits for the
+    other for ever) and the case fails, named, instead of finishing with rank 1's heat skipped."""
+    two, proc = _on_two_ranks(tmp_path, FAIL_ON_RANK_1)
     summary = json.loads((two / "summary.json").read_text())
     assert summary["status"] == "failed", summary
     assert "per-step callback failed" in summary["error"], summary["error"]
     assert "MPI rank 1: slswf's per-step callback failed" in proc.stderr and "ZeroDivisionError: a law's bug on rank 1" in proc.stderr
 
 
-CTRL_C_ON_RANK_1 = """
-import os, runpy, signal, sys
-from slswf.effects.convection import Convection
-real = Convection.law
-def law(self, model):
-    rate, calls = real(self, model), [0]
-    def interrupted(s):
-        calls[0] += 1
-        if calls[0] == 6 and os.environ.get("PMI_RANK") == "1":
-            os.kill(os.getpid(), signal.SIGINT)  # a Ctrl-C that reaches rank 1 only
-        return rate(s)
-    return interrupted
-Convection.law = law
-sys.argv = ["slswf.hpc.task", sys.argv[1]]
-try:
-    runpy.run_module("slswf.hpc.task", run_name="__main__")
-except KeyboardInterrupt:
-    print(f"rank {os.environ.get('PMI_RANK')}: KeyboardInterrupt", flush=True)
-    sys.exit(130)
-"""
-
-
 def test_a_ctrl_c_on_one_rank_stops_every_rank_as_an_interrupt(tmp_path):
     """A SIGINT that reaches rank 1 only: both ranks stop at the same step and raise KeyboardInterrupt
     (rank 0 does not report a failure of rank 1's callback), and nothing waits for ever."""
-    from slswf.engines import mpiexec_path
-
-    if mpiexec_path() is None:
-        pytest.skip("mpiexec of the mpich wheel not found")
-    res = CliRunner().invoke(main, ["run", "--quiet", "--out", str(tmp_path / "one"), *SMALL])
-    assert res.exit_code == 0, res.output + res.stderr
-    two = tmp_path / "two"
-    shutil.copytree(tmp_path / "one", two)
-    (two / "summary.json").unlink()
-    (tmp_path / "ctrl_c.py").write_text(CTRL_C_ON_RANK_1)
-    proc = subprocess.run([str(mpiexec_path()), "-n", "2", sys.executable, str(tmp_path / "ctrl_c.py"), str(two)],
-                          capture_output=True, text=True, timeout=300)
+    two, proc = _on_two_ranks(tmp_path, CTRL_C_ON_RANK_1)
     assert "rank 0: KeyboardInterrupt" in proc.stdout and "rank 1: KeyboardInterrupt" in proc.stdout, proc.stdout + proc.stderr
     assert "callback failed" not in proc.stderr and "Exception ignored" not in proc.stderr, proc.stderr
     assert not (two / "summary.json").exists()  # stopped, not finished or failed: a rerun runs it
