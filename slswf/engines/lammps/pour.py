@@ -82,7 +82,7 @@ def pour_parameters(scene: Scene, radii: np.ndarray) -> dict[str, float]:
     r_mean = float(radii.mean())
     load = rho * GRAVITY * 0.6 * b.thickness * (2 * r_mean) ** 2  # column weight on a bottom particle
     kn = load / (POUR_OVERLAP * float(radii.min()))
-    m_min = rho * 4.0 / 3.0 * math.pi * float(radii.min()) ** 3
+    m_min = _sphere_mass(rho, float(radii.min()))
     t_contact = math.pi * math.sqrt(m_min / 2 / kn)
     return {
         "kn": kn, "kt": 2.0 / 7.0 * kn, "restitution": POUR_RESTITUTION, "friction": POUR_FRICTION,
@@ -107,9 +107,13 @@ def pour_deck(scene: Scene, pour: dict[str, float]) -> str:
 def drag(scene: Scene, radii: np.ndarray, contact_time: float, timestep: float) -> float:
     """The settle's drag coefficient (kg/s) for a deposited packing: m(mean radius) / (DEPOSITED_DAMPING
     t_c), at most DRAG_STEP_LIMIT m(smallest radius) / dt, where the step on the smallest sphere is stable."""
-    m = scene.material.density * 4.0 / 3.0 * math.pi * float(radii.mean()) ** 3
-    m_min = scene.material.density * 4.0 / 3.0 * math.pi * float(radii.min()) ** 3
-    return min(m / (DEPOSITED_DAMPING * contact_time), DRAG_STEP_LIMIT * m_min / timestep)
+    rho = scene.material.density
+    return min(_sphere_mass(rho, float(radii.mean())) / (DEPOSITED_DAMPING * contact_time),
+               DRAG_STEP_LIMIT * _sphere_mass(rho, float(radii.min())) / timestep)
+
+
+def _sphere_mass(density: float, radius: float) -> float:
+    return density * 4.0 / 3.0 * math.pi * radius ** 3
 
 
 def pour(scene: Scene, work: Path, progress: bool) -> dict:
