@@ -103,8 +103,10 @@ def test_frozen_bed_deck_computes_no_contact_forces():
     assert f"pair_style      zero {fmt(2 * float(m.bed.radius.max()))}" in text and "pair_coeff      * *" in text
     commands = [ln for ln in text.splitlines() if not ln.startswith("#")]
     assert not any("granular" in ln or "wall/gran" in ln or "heat radius" in ln for ln in commands)
+    assert not any(ln.startswith("comm_modify") for ln in commands)  # no contact law reads the ghosts' velocities
     text = deck_for(small(numerics={"frozen_contacts": "lammps"}))
     assert "pair_style      granular" in text and "pair_style      zero" not in text
+    assert "comm_modify     vel yes" in text.splitlines()  # pair granular's damping reads them
     assert any(ln.startswith("pair_coeff") and "heat radius" in ln for ln in text.splitlines())
     assert any(ln.startswith("fix             plate all wall/gran") and "heat radius" in ln for ln in text.splitlines())
 
@@ -112,7 +114,7 @@ def test_frozen_bed_deck_computes_no_contact_forces():
 def test_mechanics_deck_integrates_and_rebuilds_neighbours():
     text = deck_for(small(effects=effects("conduction", "mechanics")))
     assert "fix             integrate all nve/sphere" in text and "fix             gravity" in text
-    assert "neigh_modify    delay 0 every 1 check yes" in text
+    assert "neigh_modify    delay 0 every 1 check yes" in text and "comm_modify     vel yes" in text.splitlines()
 
 
 def test_numbers_entering_a_deck_are_finite():
