@@ -8,6 +8,7 @@ import numpy as np
 
 from scipy.sparse import csr_matrix
 
+from ..core import native
 from ..core.errors import SceneError
 from ..core.figures import subplots
 from ..core.fields import Sourced, Spec
@@ -52,9 +53,10 @@ class SurfaceExposure:
         j1[np.r_[ix[1:] != ix[:-1], True]] = ny  # a row's last run ends at the row's end
         who = owner[ix, j0]
         lit = who >= 0
-        self.run_ix, self.run_j0, self.run_j1, self.run_owner = ix[lit], j0[lit], j1[lit], who[lit]
+        self.run_ix, self.run_j0, self.run_j1, self.run_owner = (np.ascontiguousarray(a[lit], dtype=np.int64) for a in (ix, j0, j1, who))
         self.row_runs = np.searchsorted(self.run_ix, np.arange(nx + 1))  # runs of row i: row_runs[i]:row_runs[i + 1]
         self._rank: tuple | None = None
+        self._lib = native.kernels()
 
     def split(self, i0: int, i1: int, j0: int, j1: int, q: np.ndarray) -> tuple[np.ndarray, float, float]:
         """(W absorbed by each particle, W transmitted to the plate, W reflected) of the pixel
@@ -86,9 +88,17 @@ class SurfaceExposure:
         else:
             run_rows, run_j0, run_j1, who = self._runs_of(rows)
             n = len(rows)
-        sums = _run_sums(run_rows, run_j0, run_j1, i0, i1, gx, cum)
-        absorbed = self.a * np.bincount(who[run_rows[i0]:run_rows[i1]], weights=sums, minlength=n)  # float if no run
-        lit = float(sums.sum())
+        if self._lib is not None:  # one pass over the runs, the products added straight into their owners
+            gx = np.ascontiguousarray(gx, dtype=np.float64)
+            absorbed, sums = np.zeros(n), np.empty(int(run_rows[i1] - run_rows[i0]))
+            self._lib.slswf_laser_runs(*(native.address(a, np.int64) for a in (run_rows, run_j0, run_j1, who)), i0, i1,
+                                       native.address(gx), native.address(cum), self.a, native.address(absorbed), n,
+                                       native.address(sums))
+            lit = float(sums.sum())
+        else:
+            sums = _run_sums(run_rows, run_j0, run_j1, i0, i1, gx, cum)
+            absorbed = self.a * np.bincount(who[run_rows[i0]:run_rows[i1]], weights=sums, minlength=n)  # float if no run
+            lit = float(sums.sum())
         total = float(gx.sum()) * float(cum[-1])
         if rows is not None:
             return absorbed, total * rank_share(rows, self.n) - lit, (1.0 - self.a) * lit

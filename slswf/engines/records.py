@@ -14,6 +14,7 @@ from typing import IO
 import numpy as np
 import pandas as pd
 
+from ..core import native
 from ..core.csvtext import csv_text
 from ..core.errors import RunError
 from ..effects import LEDGER_COLUMNS, LEDGER_TERMS, LOSSES, SIDE_TERMS, fusion_temperature, record_cut
@@ -25,9 +26,15 @@ NOT_FUSED = -1.0  # the per-atom sentinel of "never fused" (NaN in particles.csv
 BAD_NONFINITE, BAD_LOW, BAD_HIGH, BAD_CEILING = 1.0, 2.0, 3.0, 4.0
 
 
+def _native_ok(*arrays: np.ndarray) -> bool:
+    """Arrays a native kernel can work on in place: contiguous float64."""
+    return all(a.dtype == np.float64 and a.flags.c_contiguous for a in arrays)
+
+
 class Tracker:
     def __init__(self, model: Model):
         self.t_fuse = fusion_temperature(model.scene)
+        self._lib = native.kernels()
 
     def initial(self, temperature: np.ndarray) -> dict[str, np.ndarray]:
         """Start values of the tracked per-particle quantities."""
@@ -36,6 +43,10 @@ class Tracker:
 
     def observe(self, temperature: np.ndarray, t: float, peak: np.ndarray, t_peak: np.ndarray, t_fused: np.ndarray) -> None:
         """Temperatures at time t: raise peaks, stamp their times and the first time fused (in place)."""
+        if self._lib is not None and _native_ok(temperature, peak, t_peak, t_fused):
+            self._lib.slswf_observe(temperature.ctypes.data, len(temperature), t, self.t_fuse, peak.ctypes.data,
+                                    t_peak.ctypes.data, t_fused.ctypes.data)  # one pass, not six (fixes/step_kernels.c)
+            return
         # whole-array masks, not index lists: while a bed heats most particles are hotter than
         # ever every step, and gathering them by index costs four times as much (1e5 particles)
         with np.errstate(invalid="ignore"):

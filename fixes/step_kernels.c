@@ -1,0 +1,65 @@
+/* slswf's per-step kernels: two loops of the per-step callback (slswf/engines/lammps/engine.py),
+ * the peak tracking over every particle of a rank and the beam's split over the runs of pixels
+ * under it, in C so that each is one or two passes over memory instead of numpy's six or seven,
+ * with no temporary arrays. Built at first use by slswf/core/native.py
+ * with the machine's C compiler and loaded with ctypes; without a compiler slswf runs the same
+ * operations in numpy. Each kernel does numpy's floating-point operations, in the same order, on
+ * the same operands, so that both give the same numbers to the bit (tests/test_native.py). Only the
+ * loops where this gains are here: numpy's own min and max are faster than a plain C loop, and
+ * adding each law's heat into the heat flow and its ledger term is as fast in numpy (it is limited
+ * by memory, not by the operations: measured at 1e5 particles).
+ *
+ * Compiled without -ffast-math and with -ffp-contract=off: no reassociation, no fused multiply-add,
+ * which would change the last bits. Arrays are contiguous float64 / int64, as the caller checks. */
+#include <math.h>
+#include <stdint.h>
+
+/* Tracker.observe: a particle hotter than its peak takes the temperature as its peak and t as its
+ * time; one at or above t_fuse that was hotter than its peak and never fused takes t as its fusion
+ * time, on a step whose hottest particle reaches t_fuse (numpy: the largest temperature, NaN if any
+ * is, >= t_fuse; NaN is flagged by the guard, not fused). NaN is hotter than nothing. */
+void slswf_observe(const double *temperature, int64_t n, double t, double t_fuse, double *peak, double *t_peak,
+                   double *t_fused) {
+    double hottest = -INFINITY;
+    for (int64_t i = 0; i < n; i++) {
+        const double T = temperature[i];
+        if (T != T) {
+            hottest = NAN;
+            break;
+        }
+        if (T > hottest) hottest = T;
+    }
+    const int stamp = hottest >= t_fuse;
+    for (int64_t i = 0; i < n; i++) {
+        const double T = temperature[i];
+        if (T > peak[i]) {
+            if (stamp && t_fused[i] < 0.0 && T >= t_fuse) t_fused[i] = t;
+            peak[i] = T;
+            t_peak[i] = t;
+        }
+    }
+}
+
+/* The surface split of a separable beam (SurfaceExposure.split_separable): for the runs of pixel
+ * rows i0..i1-1 (row_runs[i]..row_runs[i + 1] - 1 are row i's), each run takes
+ * s = (cum[j1] - cum[j0]) * gx[row - i0], written to sums (in the order of the runs, from
+ * row_runs[i0]) and added into absorbed[owner] in that order (as np.bincount adds its weights);
+ * absorbed (n values, zeroed by the caller) is then multiplied by a. The caller sums `sums` with
+ * numpy (pairwise), so that the transmitted power, a small difference of two large sums, is the
+ * same to the bit too. */
+void slswf_laser_runs(const int64_t *row_runs, const int64_t *run_j0, const int64_t *run_j1, const int64_t *owner,
+                      int64_t i0, int64_t i1, const double *gx, const double *cum, double a, double *absorbed, int64_t n,
+                      double *sums) {
+    int64_t m = 0;
+    for (int64_t i = i0; i < i1; i++) {
+        const double g = gx[i - i0];
+        for (int64_t k = row_runs[i]; k < row_runs[i + 1]; k++) {
+            double s = cum[run_j1[k]];
+            s -= cum[run_j0[k]];
+            s *= g;
+            absorbed[owner[k]] += s;
+            sums[m++] = s;
+        }
+    }
+    for (int64_t i = 0; i < n; i++) absorbed[i] *= a;
+}

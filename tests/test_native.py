@@ -1,0 +1,178 @@
+"""The native step kernels (fixes/step_kernels.c, slswf/core/native.py): built at first use, the
+same numbers as numpy to the bit, and the numpy path where no compiler is found."""
+from __future__ import annotations
+
+import hashlib
+import shutil
+import warnings
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from slswf import case
+from slswf.core import native
+from slswf.effects.laser import SurfaceExposure
+from slswf.engines import build_bed
+from slswf.engines.records import NOT_FUSED, Tracker
+from slswf.model import Model
+
+from .conftest import make_scene
+
+HAVE_CC = shutil.which(native.compiler()) is not None
+needs_cc = pytest.mark.skipif(not HAVE_CC, reason=f"no C compiler {native.compiler()!r}: the kernels cannot be built here "
+                                                  f"(.ci/run installs gcc)")
+A = 0.9
+
+
+@pytest.fixture
+def kernels_on(monkeypatch):
+    """The kernels as a run gets them by default (built into the session's private cache)."""
+    monkeypatch.delenv("SLSWF_NATIVE", raising=False)
+    native.reset()
+    lib = native.kernels()
+    yield lib
+    native.reset()
+
+
+@pytest.fixture
+def kernels_off(monkeypatch):
+    monkeypatch.setenv("SLSWF_NATIVE", "0")
+    native.reset()
+    yield
+    native.reset()
+
+
+@needs_cc
+def test_the_kernels_are_built_once_and_kept(kernels_on):
+    """The first use builds the library into the cache, named by its source and compiler; a new
+    process (here: the cache of loaded kernels forgotten) loads that file instead of building again."""
+    assert kernels_on is not None
+    source = (Path(native.__file__).resolve().parents[2] / "fixes" / native.SOURCE).read_text()
+    path = native.library_path(source, native.compiler())
+    assert path.exists() and path.parent == native.cache_folder()
+    before = path.stat().st_mtime_ns
+    native.reset()
+    assert native.kernels() is not None and path.stat().st_mtime_ns == before
+
+
+@needs_cc
+def test_a_damaged_library_is_built_again(kernels_on, monkeypatch):
+    """A file in the library's place that does not load (a disk that filled up) is built again."""
+    source = (Path(native.__file__).resolve().parents[2] / "fixes" / native.SOURCE).read_text()
+    # a fresh name (the compiler by its full path): dlopen must not hand back the fixture's library
+    monkeypatch.setenv("CC", shutil.which(native.compiler()))
+    path = native.library_path(source, native.compiler())
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_bytes(b"not a shared library")
+    native.reset()
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert native.kernels() is not None
+    assert path.read_bytes()[:4] == b"\x7fELF"
+
+
+def test_without_a_compiler_the_loops_run_in_numpy(monkeypatch, tmp_path):
+    """No compiler and nothing built: one warning that says why and what to do, and the numpy path."""
+    monkeypatch.setenv("SLSWF_CACHE", str(tmp_path))
+    monkeypatch.setenv("CC", str(tmp_path / "no-such-cc"))
+    monkeypatch.delenv("SLSWF_NATIVE", raising=False)
+    native.reset()
+    try:
+        with pytest.warns(RuntimeWarning, match="no C compiler .*no-such-cc.* in numpy.*install a C compiler"):
+            assert native.kernels() is None
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")
+            assert native.kernels() is None  # said once per process
+    finally:
+        native.reset()
+    assert not any(tmp_path.rglob("*.so"))
+
+
+def test_slswf_native_0_turns_them_off(kernels_off):
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert native.kernels() is None
+
+
+def _observe_both(lib, temperature, t, t_fuse, peak, t_peak, t_fused):
+    """(numpy's result, the kernel's) of one Tracker.observe on copies of the same arrays."""
+    out = []
+    for use in (None, lib):
+        tr = Tracker.__new__(Tracker)
+        tr.t_fuse, tr._lib = t_fuse, use
+        arrays = [peak.copy(), t_peak.copy(), t_fused.copy()]
+        tr.observe(temperature, t, *arrays)
+        out.append(arrays)
+    return out
+
+
+@needs_cc
+def test_observe_in_c_is_numpys_to_the_bit(kernels_on):
+    """Peaks, their times and the first times fused: the kernel gives numpy's arrays exactly, over
+    steps that heat, cool, tie with the peak, cross the fusion temperature, and hold a NaN (no
+    particle is stamped fused on that step, as numpy's max is NaN)."""
+    rng = np.random.default_rng(7)
+    n = 5000
+    t_fuse = 450.0
+    peak = rng.uniform(400, 460, n)
+    t_peak = np.zeros(n)
+    t_fused = np.where(peak >= t_fuse, 0.0, NOT_FUSED)
+    for k in range(40):
+        temperature = peak + rng.normal(0.0, 3.0, n)
+        temperature[rng.integers(0, n, 50)] = peak[rng.integers(0, n, 50)]  # ties
+        temperature[:10] = peak[:10]  # equal to its own peak: not hotter
+        if k == 20:
+            temperature[123] = np.nan
+        if k == 30:
+            temperature[:] = 300.0  # all below t_fuse: nothing to stamp
+        (p_np, tp_np, tf_np), (p_c, tp_c, tf_c) = _observe_both(kernels_on, temperature, 1e-5 * k, t_fuse, peak, t_peak, t_fused)
+        for x, y in ((p_np, p_c), (tp_np, tp_c), (tf_np, tf_c)):
+            assert x.tobytes() == y.tobytes()
+        if k == 20:
+            assert not np.any(tf_c == 1e-5 * k)
+        peak, t_peak, t_fused = p_c, tp_c, tf_c
+    assert np.sum(t_fused > 0) > 100  # the steps did stamp fusion times
+
+
+@needs_cc
+@pytest.mark.parametrize("on_rank", [False, True])
+def test_the_beams_split_in_c_is_numpys_to_the_bit(kernels_on, on_rank):
+    """The surface split of a separable beam, whole bed and a rank's half in its own order: the
+    kernel gives numpy's absorbed powers, transmitted and reflected to the bit, also for windows
+    cut by the bed's edges and for one over no particle."""
+    s = make_scene(bed={"length": 0.8e-3, "width": 0.6e-3, "thickness": 0.3e-3},
+                   laser={"path": [[0.65e-3, 0.3e-3], [0.15e-3, 0.3e-3]], "radius": 100e-6})
+    b = build_bed(s)
+    m = Model(s, b)
+    g = m.grid
+    rng = np.random.default_rng(3)
+    rows = rng.permutation(b.n)[: b.n // 2] if on_rank else None
+    numpy_way, c_way = SurfaceExposure(m.owner, A, b.n), SurfaceExposure(m.owner, A, b.n)
+    numpy_way._lib = None
+    assert c_way._lib is kernels_on
+    for i0, i1, j0, j1 in [(0, g.nx, 0, g.ny), (0, 7, g.ny - 9, g.ny), (g.nx // 3, g.nx // 2, 2, g.ny // 2), (5, 5, 0, g.ny)]:
+        gx, gy = rng.uniform(0.1, 1.0, i1 - i0), rng.uniform(0.1, 1.0, j1 - j0)
+        (a_np, t_np, r_np), (a_c, t_c, r_c) = (w.split_separable(i0, i1, j0, j1, gx, gy, rows) for w in (numpy_way, c_way))
+        assert a_c.tobytes() == a_np.tobytes() and t_c == t_np and r_c == r_np
+
+
+def _files(folder: Path) -> dict[str, str]:
+    return {f: hashlib.sha256((folder / f).read_bytes()).hexdigest() for f in ("particles.csv", "ledger.csv", "timeseries.csv")}
+
+
+@needs_cc
+def test_a_case_gives_the_same_files_with_and_without_the_kernels(tmp_path, monkeypatch):
+    """The kernels change how fast a run goes, not what it gives: the same particles, ledger and
+    timeseries files to the byte."""
+    s = make_scene(laser={"radius": 100e-6})
+    b = build_bed(s)
+    got = {}
+    for flag in ("1", "0"):
+        monkeypatch.setenv("SLSWF_NATIVE", flag)
+        native.reset()
+        summ = case.run(s, tmp_path / flag, bed=b)
+        assert summ["status"] == "ok", summ.get("error")
+        got[flag] = _files(tmp_path / flag)
+    native.reset()
+    assert got["1"] == got["0"]
