@@ -176,3 +176,19 @@ def test_a_case_gives_the_same_files_with_and_without_the_kernels(tmp_path, monk
         got[flag] = _files(tmp_path / flag)
     native.reset()
     assert got["1"] == got["0"]
+
+
+@needs_cc
+def test_a_cache_that_cannot_be_written_falls_back_to_numpy(monkeypatch, tmp_path):
+    """A cache folder that cannot be made (here a file stands where it should be; a read-only home
+    on a cluster does the same): a warning naming it and what to do, and the numpy path, not a crash."""
+    blocker = tmp_path / "not-a-folder"
+    blocker.write_text("")
+    monkeypatch.setenv("SLSWF_CACHE", str(blocker))
+    monkeypatch.delenv("SLSWF_NATIVE", raising=False)
+    native.reset()
+    try:
+        with pytest.warns(RuntimeWarning, match="cannot write .*not-a-folder.*set SLSWF_CACHE to a writable folder"):
+            assert native.kernels() is None
+    finally:
+        native.reset()

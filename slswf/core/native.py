@@ -55,18 +55,21 @@ def build(source: str, target: Path, cc: str) -> str | None:
     """Compile `source` into `target`; None on success, else why it failed."""
     if shutil.which(cc) is None:
         return f"no C compiler {cc!r} on PATH"
-    target.parent.mkdir(parents=True, exist_ok=True)
-    with tempfile.TemporaryDirectory(dir=target.parent) as work:
-        src = Path(work) / SOURCE
-        src.write_text(source)
-        out = Path(work) / target.name
-        try:
-            res = subprocess.run([cc, *FLAGS, "-o", str(out), str(src)], capture_output=True, text=True, timeout=120)
-        except (OSError, subprocess.TimeoutExpired) as e:
-            return f"{cc} failed: {e}"
-        if res.returncode != 0:
-            return f"{cc} failed: {(res.stderr or res.stdout).strip()[-500:]}"
-        os.replace(out, target)  # atomic: another process sees no file or the whole file
+    try:
+        target.parent.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryDirectory(dir=target.parent) as work:
+            src = Path(work) / SOURCE
+            src.write_text(source)
+            out = Path(work) / target.name
+            try:
+                res = subprocess.run([cc, *FLAGS, "-o", str(out), str(src)], capture_output=True, text=True, timeout=120)
+            except (OSError, subprocess.TimeoutExpired) as e:
+                return f"{cc} failed: {e}"
+            if res.returncode != 0:
+                return f"{cc} failed: {(res.stderr or res.stdout).strip()[-500:]}"
+            os.replace(out, target)  # atomic: another process sees no file or the whole file
+    except OSError as e:  # a cache folder that cannot be written (a read-only home)
+        return f"cannot write {target.parent}: {e.strerror or e}; set SLSWF_CACHE to a writable folder"
     return None
 
 
