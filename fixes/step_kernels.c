@@ -1,13 +1,14 @@
-/* slswf's per-step kernels: two loops of the per-step callback (slswf/engines/lammps/engine.py),
- * the peak tracking over every particle of a rank and the beam's split over the runs of pixels
- * under it, in C so that each is one or two passes over memory instead of numpy's six or seven,
- * with no temporary arrays. Built at first use by slswf/core/native.py
+/* slswf's per-step kernels: three loops of the per-step callback (slswf/engines/lammps/engine.py),
+ * the peak tracking over every particle of a rank, the beam's split over the runs of pixels under
+ * it (into every particle, or into those it reaches only), and adding a surface law's heat where it
+ * is not zero, in C so that each is one or two passes
+ * over memory instead of numpy's several, with no temporary arrays. Built at first use by slswf/core/native.py
  * with the machine's C compiler and loaded with ctypes; without a compiler slswf runs the same
  * operations in numpy. Each kernel does numpy's floating-point operations, in the same order, on
  * the same operands, so that both give the same numbers to the bit (tests/test_native.py). Only the
  * loops where this gains are here: numpy's own min and max are faster than a plain C loop, and
- * adding each law's heat into the heat flow and its ledger term is as fast in numpy (it is limited
- * by memory, not by the operations: measured at 1e5 particles).
+ * adding a law's heat for every particle into the heat flow and its ledger term is as fast in
+ * numpy (it is limited by memory, not by the operations: measured at 1e5 particles).
  *
  * Compiled without -ffast-math and with -ffp-contract=off: no reassociation, no fused multiply-add,
  * which would change the last bits. Arrays are contiguous float64 / int64, as the caller checks. */
@@ -62,4 +63,53 @@ void slswf_laser_runs(const int64_t *row_runs, const int64_t *run_j0, const int6
         }
     }
     for (int64_t i = 0; i < n; i++) absorbed[i] *= a;
+}
+
+/* A surface law's heat (a Sparse rate: `v` at positions `at`, each once) into the heat flow and its
+ * ledger term: heatflow[at] += v; ledger[at] += v * dt, the product rounded first (numpy's dense
+ * `heatflow += q` and `ledger += q * dt` with q zero elsewhere give the same numbers: x + 0.0 is
+ * x). Either array may be NULL. */
+void slswf_add_heat_at(double *heatflow, double *ledger, const int64_t *at, const double *v, int64_t m, double dt) {
+    for (int64_t k = 0; k < m; k++) {
+        const int64_t i = at[k];
+        const double q = v[k];
+        if (heatflow) heatflow[i] += q;
+        if (ledger) {
+            const double e = q * dt;
+            ledger[i] += e;
+        }
+    }
+}
+
+/* slswf_laser_runs for a beam narrower than the bed, which heats a few of a rank's particles: the
+ * same products, added into acc[owner] (n values, zero on entry and again on return, with
+ * mark: n bytes, zero on entry and on return) in the same order; the particles touched are listed
+ * in at[0..m) in the order first met, and values[q] = acc[at[q]] * a. Returns m. The same numbers as
+ * slswf_laser_runs gives those particles (the others get 0), without a pass over all n. */
+int64_t slswf_laser_runs_at(const int64_t *row_runs, const int64_t *run_j0, const int64_t *run_j1, const int64_t *owner,
+                            int64_t i0, int64_t i1, const double *gx, const double *cum, double a, double *acc,
+                            unsigned char *mark, int64_t *at, double *values, double *sums) {
+    int64_t m = 0, r = 0;
+    for (int64_t i = i0; i < i1; i++) {
+        const double g = gx[i - i0];
+        for (int64_t k = row_runs[i]; k < row_runs[i + 1]; k++) {
+            double s = cum[run_j1[k]];
+            s -= cum[run_j0[k]];
+            s *= g;
+            const int64_t o = owner[k];
+            if (!mark[o]) {
+                mark[o] = 1;
+                at[m++] = o;
+            }
+            acc[o] += s;
+            sums[r++] = s;
+        }
+    }
+    for (int64_t q = 0; q < m; q++) {
+        const int64_t o = at[q];
+        values[q] = acc[o] * a;
+        acc[o] = 0.0;
+        mark[o] = 0;
+    }
+    return m;
 }

@@ -12,7 +12,7 @@ import pytest
 
 from slswf import bed as bed_mod
 from slswf.core.constants import SIGMA_SB
-from slswf.effects import LEDGER_COLUMNS, LOSSES, REGISTRY, SOURCES, StepState
+from slswf.effects import LEDGER_COLUMNS, LOSSES, REGISTRY, SOURCES, Sparse, StepState, dense
 from slswf.effects.sintering import Bonding, new_bonds
 from slswf.model import Model
 from slswf.stability import context
@@ -82,7 +82,7 @@ def test_laser_single_particle_under_the_beam():
     e = REGISTRY["laser"]
     L, A = m.scene.laser, m.scene.material.absorptivity
     s = state(m, [446.15])
-    q = e.law(m)(s)
+    q = dense(e.law(m)(s), 1)
     # the same sum written out: A x q0(r) h^2 over the pixels the particle owns, beam at the path start
     ix, iy = np.nonzero(m.owner == 0)
     x, y = (ix + 0.5) * m.grid.h, (iy + 0.5) * m.grid.h
@@ -95,7 +95,7 @@ def test_laser_single_particle_under_the_beam():
     assert e.scene_limits(m.scene)[0].dt_max == pytest.approx(0.5 * L.radius / L.speed)
     assert e.ledger_term == "laser_absorbed_J" and e.ledger_term in SOURCES and not e.native_heat
     s_off = state(m, [446.15], t=2 * L.scan_time)
-    assert e.law(m)(s_off)[0] == 0.0  # after the scan the beam is off
+    assert dense(e.law(m)(s_off), 1)[0] == 0.0  # after the scan the beam is off
 
 
 def test_convection_rate_and_limit():
@@ -104,7 +104,7 @@ def test_convection_rate_and_limit():
     e = REGISTRY["convection"]
     A = m.exposed_area
     assert A == pytest.approx([math.pi * R**2] * 2, rel=0.015)
-    q = e.law(m)(state(m, [500.0, 300.0]))
+    q = dense(e.law(m)(state(m, [500.0, 300.0])), 2)
     np.testing.assert_allclose(q, 50.0 * A * (400.0 - np.array([500.0, 300.0])), rtol=1e-14)
     assert only_limit(e, m) == pytest.approx(sphere_capacity(R, m.scene.material.density, m.scene.material.specific_heat) / (50.0 * A.max()))
     assert e.ledger_term in LOSSES and e.boundary_temperatures(m.scene) == [400.0]
@@ -115,7 +115,7 @@ def test_radiation_rate_and_linearised_limit():
                  environment={"chamber_temperature": 300.0})
     e = REGISTRY["radiation"]
     A = m.exposed_area[0]
-    q = e.law(m)(state(m, [900.0]))
+    q = dense(e.law(m)(state(m, [900.0])), 1)
     assert q[0] == pytest.approx(0.8 * SIGMA_SB * A * (300.0**4 - 900.0**4), rel=1e-14)
     ctx = context(m)
     assert e.conductance(m, ctx)[0] == pytest.approx(4 * 0.8 * SIGMA_SB * A * ctx.t_high**3, rel=1e-14)
@@ -131,12 +131,29 @@ def test_plate_rate_limit_and_native_heat():
     mat = m.scene.material
     G = 2 * mat.conductivity * mat.contact_radius_ratio * R
     np.testing.assert_allclose(m.plate_conductance, [G, 0.0], rtol=1e-12)
-    q = e.law(m)(state(m, [500.0, 500.0]))
+    q = dense(e.law(m)(state(m, [500.0, 500.0])), 2)
     np.testing.assert_allclose(q, [G * (400.0 - 500.0), 0.0], rtol=1e-12)
     assert only_limit(e, m) == pytest.approx(sphere_capacity(R, mat.density, mat.specific_heat) / G, rel=1e-12)
     assert not e.native(m) and e.wall_heat(m) == "" and e.ledger_term in LOSSES  # frozen: the law applies it
     m = model_of(m.bed.xyz, [R, R], "plate", environment={"plate_temperature": 400.0}, numerics={"frozen_contacts": "lammps"})
     assert e.native(m) and f"heat radius {m.k_plate!r}" in e.wall_heat(m)  # LAMMPS' wall applies it; the law feeds the ledger
+
+
+@pytest.mark.parametrize("name", ["convection", "radiation", "plate"])
+def test_surface_laws_give_rates_only_where_their_particles_are(name):
+    """On a frozen bed the surface laws return their rates at the particles that have a surface
+    (seen from above, or on the plate) only, by position in the state's rows, on a rank's subset
+    too: the engine adds them there instead of adding a whole array of zeros."""
+    # two columns of two: the bottom ones (0, 2) on the plate and hidden from above by the top ones (1, 3)
+    xyz = [[0.15e-3, 0.2e-3, R * 0.99], [0.15e-3, 0.2e-3, 3 * R], [0.4e-3, 0.2e-3, R * 0.99], [0.4e-3, 0.2e-3, 3 * R]]
+    m = model_of(xyz, [R] * 4, name, environment={"chamber_temperature": 400.0, "plate_temperature": 400.0})
+    law = REGISTRY[name].law(m)
+    full = law(state(m, [500.0, 520.0, 540.0, 560.0]))
+    assert isinstance(full, Sparse) and full.at.dtype == np.int64 and full.values.dtype == np.float64
+    assert full.at.tolist() == ([0, 2] if name == "plate" else [1, 3]) and np.all(full.values != 0.0)
+    rows = np.array([3, 0])  # a rank holding particles 4 and 1, in that order
+    s = StepState(rows=rows, temperature=np.array([560.0, 500.0]), heatflow=np.zeros(2), t=0.0, t_mid=0.5e-5, dt=1e-5)
+    np.testing.assert_array_equal(dense(law(s), 2), dense(full, 4)[rows])
 
 
 def test_mechanics_contact_time_limit():
@@ -194,7 +211,7 @@ def test_an_effect_with_a_ledger_term_has_a_law_for_it(name):
     m = model_of([[0.3e-3, 0.2e-3, R * 0.99]], [R], name, environment={"chamber_temperature": 400.0, "plate_temperature": 400.0})
     law = REGISTRY[name].law(m)
     assert law is not None, f"{name} has the ledger column {REGISTRY[name].ledger_term} but no law"
-    q = law(state(m, [500.0]))
+    q = dense(law(state(m, [500.0])), 1)
     assert q.shape == (1,) and np.isfinite(q).all()
     assert REGISTRY[name].ledger_term in LEDGER_COLUMNS and (REGISTRY[name].ledger_term in LOSSES) == REGISTRY[name].ledger_loss
 

@@ -12,8 +12,10 @@ import pytest
 
 from slswf import case
 from slswf.core import native
+from slswf.effects import Sparse, dense
 from slswf.effects.laser import SurfaceExposure
 from slswf.engines import build_bed
+from slswf.engines.lammps.engine import LammpsEngine
 from slswf.engines.records import NOT_FUSED, Tracker
 from slswf.model import Model
 
@@ -155,6 +157,36 @@ def test_the_beams_split_in_c_is_numpys_to_the_bit(kernels_on, on_rank):
         gx, gy = rng.uniform(0.1, 1.0, i1 - i0), rng.uniform(0.1, 1.0, j1 - j0)
         (a_np, t_np, r_np), (a_c, t_c, r_c) = (w.split_separable(i0, i1, j0, j1, gx, gy, rows) for w in (numpy_way, c_way))
         assert a_c.tobytes() == a_np.tobytes() and t_c == t_np and r_c == r_np
+        # the particles the window reaches only (a narrow beam): the same numbers, the others 0
+        q, t_s, r_s = c_way.split_separable(i0, i1, j0, j1, gx, gy, rows, sparse=True)
+        assert isinstance(q, Sparse) and len(set(q.at.tolist())) == len(q.at)
+        assert dense(q, len(a_np)).tobytes() == a_np.tobytes() and t_s == t_np and r_s == r_np
+        acc, mark = c_way._scratch(len(a_np))
+        assert not acc.any() and not mark.any()  # left zeroed for the next step
+
+
+@needs_cc
+def test_a_surface_laws_heat_added_in_c_is_numpys_to_the_bit(kernels_on, monkeypatch):
+    """A Sparse rate into the heat flow and its ledger term: the kernel gives what numpy's dense
+    `heatflow += q; ledger += q * dt` gives (q zero off the surface), and what the engine's numpy
+    path (fancy indexing) gives; with no heat flow (the deck applies the heat) the ledger only."""
+    rng = np.random.default_rng(5)
+    n, dt = 3000, 3.7e-6
+    at = np.sort(rng.choice(n, 600, replace=False)).astype(np.int64)
+    q = Sparse(at, rng.normal(0.0, 1e-3, len(at)))
+    hf0, led0 = rng.normal(0.0, 1e-3, n), rng.normal(0.0, 1e-9, n)
+    dense_q = dense(q, n)
+    want_hf, want_led = hf0 + dense_q, led0 + dense_q * dt
+    engine = LammpsEngine.__new__(LammpsEngine)
+    engine.ts = type("TS", (), {"dt": dt})()
+    for lib in (kernels_on, None):
+        engine._lib = lib
+        hf, led = hf0.copy(), led0.copy()
+        engine._add_at(hf, led, q)
+        assert hf.tobytes() == want_hf.tobytes() and led.tobytes() == want_led.tobytes()
+        led = led0.copy()
+        engine._add_at(None, led, q)
+        assert led.tobytes() == want_led.tobytes()
 
 
 def _files(folder: Path) -> dict[str, str]:

@@ -61,7 +61,28 @@ class StepState:
     reach_temperature: np.ndarray | None = None
 
 
-Law = Callable[[StepState], np.ndarray]  # heat rate (W) into each of the state's particles
+@dataclass(frozen=True)
+class Sparse:
+    """Heat rates (W) into some of a state's particles, zero into the others: `at` their positions
+    in the state's `rows` (int64, each once), `values` the rates. A surface law (convection,
+    radiation, the plate on a frozen bed) heats a fraction of the bed; the engine adds it there
+    only, instead of adding a whole array of zeros into the heat flow and the ledger."""
+
+    at: np.ndarray
+    values: np.ndarray
+
+    def dense(self, n: int) -> np.ndarray:
+        q = np.zeros(n)
+        q[self.at] = self.values
+        return q
+
+
+Law = Callable[[StepState], "np.ndarray | Sparse"]  # heat rate (W) into each of the state's particles, or Sparse
+
+
+def dense(q: "np.ndarray | Sparse", n: int) -> np.ndarray:
+    """A law's rates as one value per particle of a state of n particles."""
+    return q.dense(n) if isinstance(q, Sparse) else q
 
 
 class OnRank:
@@ -98,13 +119,11 @@ class OnRank:
         return self._nonzero
 
     def where_nonzero(self, rows: np.ndarray, temperature: np.ndarray,
-                      law: Callable[[np.ndarray, np.ndarray], np.ndarray]) -> np.ndarray:
+                      law: Callable[[np.ndarray, np.ndarray], np.ndarray]) -> Sparse:
         """law(values, temperatures) over the particles of `rows` whose value is not zero, 0 for the
         others (a surface law: only particles seen from above, or touching the plate, have one)."""
         at = self.nonzero(rows)
-        q = np.zeros(len(rows))
-        q[at] = law(self._nonzero_values, temperature[at])
-        return q
+        return Sparse(at, np.asarray(law(self._nonzero_values, temperature[at]), dtype=np.float64))
 
 
 @dataclass(frozen=True)

@@ -15,7 +15,7 @@ from ..core.fields import Sourced, Spec
 from ..core.geometry import ray_cast, ray_columns
 from ..core.scan import BeamPath
 from ..core.text import fragment
-from .base import Effect, Law, Limit, OnRank, StepState
+from .base import Effect, Law, Limit, OnRank, Sparse, StepState
 
 LASER_TRAVEL_FRACTION = 0.5  # v dt <= 0.5 r_l: peaks converged to 0.1 K (docs/physics.md)
 REACH = 3.5  # beam radii: the flux beyond is < 3e-11 of the peak
@@ -57,6 +57,7 @@ class SurfaceExposure:
         self.row_runs = np.searchsorted(self.run_ix, np.arange(nx + 1))  # runs of row i: row_runs[i]:row_runs[i + 1]
         self._rank: tuple | None = None
         self._lib = native.kernels()
+        self._acc: tuple[np.ndarray, np.ndarray] | None = None
 
     def split(self, i0: int, i1: int, j0: int, j1: int, q: np.ndarray) -> tuple[np.ndarray, float, float]:
         """(W absorbed by each particle, W transmitted to the plate, W reflected) of the pixel
@@ -67,7 +68,7 @@ class SurfaceExposure:
         return self.a * np.bincount(own[lit], weights=hit, minlength=self.n), float(q[~lit].sum()), (1.0 - self.a) * float(hit.sum())
 
     def split_separable(self, i0: int, i1: int, j0: int, j1: int, gx: np.ndarray, gy: np.ndarray,
-                        rows: np.ndarray | None = None) -> tuple[np.ndarray, float, float]:
+                        rows: np.ndarray | None = None, sparse: bool = False) -> tuple[np.ndarray | Sparse, float, float]:
         """`split` of the pixel powers q = outer(gx, gy) (the Gaussian is separable): each run of one
         owner along a row takes gx[row] x (the sum of gy over the run), from a running sum of gy.
         What the lit runs do not take went through the gaps: transmitted = the window's total less
@@ -75,7 +76,9 @@ class SurfaceExposure:
         absorbed power comes by position in `rows`, and transmitted and reflected are this rank's
         shares, which add up over the ranks to the window's: reflected (1 - A) x its lit runs,
         transmitted len(rows)/n of the window's total less its lit runs (so a rank's share may be
-        negative; the sum is not, but for round-off)."""
+        negative; the sum is not, but for round-off). `sparse` (where the C kernels are built): the
+        absorbed power as a Sparse of the particles the window's runs reach, the same numbers
+        without an array of every particle."""
         # the running sum of gy over every column of the bed: 0 before the window, constant after
         # it, so that a run's sum is two lookups, its part outside the window adding nothing
         ny = self.owner.shape[1]
@@ -88,7 +91,18 @@ class SurfaceExposure:
         else:
             run_rows, run_j0, run_j1, who = self._runs_of(rows)
             n = len(rows)
-        if self._lib is not None:  # one pass over the runs, the products added straight into their owners
+        if self._lib is not None and sparse:  # a few particles under a narrow beam: no pass over all of them
+            gx = np.ascontiguousarray(gx, dtype=np.float64)
+            acc, mark = self._scratch(n)
+            runs = int(run_rows[i1] - run_rows[i0])
+            at, values, sums = np.empty(runs, dtype=np.int64), np.empty(runs), np.empty(runs)
+            m = self._lib.slswf_laser_runs_at(*(native.address(a, np.int64) for a in (run_rows, run_j0, run_j1, who)), i0, i1,
+                                              native.address(gx), native.address(cum), self.a, native.address(acc),
+                                              native.address(mark, np.uint8), native.address(at, np.int64),
+                                              native.address(values), native.address(sums))
+            absorbed = Sparse(at[:m], values[:m])
+            lit = float(sums.sum())
+        elif self._lib is not None:  # one pass over the runs, the products added straight into their owners
             gx = np.ascontiguousarray(gx, dtype=np.float64)
             absorbed, sums = np.zeros(n), np.empty(int(run_rows[i1] - run_rows[i0]))
             self._lib.slswf_laser_runs(*(native.address(a, np.int64) for a in (run_rows, run_j0, run_j1, who)), i0, i1,
@@ -106,6 +120,12 @@ class SurfaceExposure:
         if gap <= 1e-12 * total:  # no gap under the beam: 0, not the rounding of two sums (+-1e-15)
             gap = 0.0
         return absorbed, gap, (1.0 - self.a) * lit
+
+    def _scratch(self, n: int) -> tuple[np.ndarray, np.ndarray]:
+        """Zeroed accumulators of n particles for slswf_laser_runs_at (which leaves them zeroed)."""
+        if self._acc is None or len(self._acc[0]) != n:
+            self._acc = (np.zeros(n), np.zeros(n, dtype=np.uint8))
+        return self._acc
 
     def _runs_of(self, rows: np.ndarray) -> tuple:
         """The runs of the particles in `rows` (row starts, columns, owners as positions in `rows`),
@@ -180,8 +200,8 @@ class VolumetricExposure:
         return absorbed, float(np.sum(self.transmit[i0:i1, j0:j1] * q)), float(np.sum(self.reflect[i0:i1, j0:j1] * q))
 
     def split_separable(self, i0: int, i1: int, j0: int, j1: int, gx: np.ndarray, gy: np.ndarray,
-                        rows: np.ndarray | None = None) -> tuple[np.ndarray, float, float]:
-        absorbed, transmitted, reflected = self.split(i0, i1, j0, j1, np.outer(gx, gy))
+                        rows: np.ndarray | None = None, sparse: bool = False) -> tuple[np.ndarray, float, float]:
+        absorbed, transmitted, reflected = self.split(i0, i1, j0, j1, np.outer(gx, gy))  # (always one value per particle)
         if rows is None:
             return absorbed, transmitted, reflected
         share = rank_share(rows, self.n)
@@ -236,9 +256,12 @@ class LaserSource:
         gy = np.exp(-2.0 * dy**2 / self.radius**2)
         return (i0, i1, j0, j1), gx, gy
 
-    def absorbed(self, t0: float, t1: float, t_mid: float, rows: np.ndarray | None = None) -> np.ndarray:
+    def absorbed(self, t0: float, t1: float, t_mid: float, rows: np.ndarray | None = None,
+                 sparse: bool = False) -> np.ndarray | Sparse:
         """Mean W absorbed by each particle over the step [t0, t1] (with `rows`, a rank's
-        particles: by position in `rows`, the beam split over their runs only); sets
+        particles: by position in `rows`, the beam split over their runs only; with `sparse`, as
+        a Sparse of the particles the beam reaches where the exposure can, on a step of one
+        piece); sets
         `transmitted` (mean W that reaches the plate, through gaps or, volumetric, through the
         particles), `reflected` and `outside` over the whole beam. A step the beam is on for only
         part of counts only that part (exact in energy). With `rows`, transmitted, reflected and
@@ -251,7 +274,7 @@ class LaserSource:
             box, gx, gy = self.factors(t)
             if on != 1.0:
                 gx = gx * on
-            part, transmitted, reflected = self.exposure.split_separable(*box, gx, gy, rows)
+            part, transmitted, reflected = self.exposure.split_separable(*box, gx, gy, rows, sparse and len(pieces) == 1)
             if absorbed is None:
                 absorbed = part  # a new array of the split's: no copy for the usual single piece
             else:
@@ -406,7 +429,7 @@ class Laser(Effect):
 
         def rate(s: StepState) -> np.ndarray:
             # each rank splits the beam over its own particles only; one rank holding all in order: the whole bed
-            p = src.absorbed(s.t, s.t + s.dt, s.t_mid, None if order.is_identity(s.rows) else s.rows)
+            p = src.absorbed(s.t, s.t + s.dt, s.t_mid, None if order.is_identity(s.rows) else s.rows, sparse=True)
             s.extra["laser_transmitted_J"] = src.transmitted
             s.extra["laser_reflected_J"] = src.reflected
             s.extra["laser_outside_J"] = src.outside

@@ -28,8 +28,9 @@ from ... import __version__
 from ...bed import data_box, write_data
 from ...casefolder import atomic_write
 from ...core.errors import RunError
+from ...core.native import kernels
 from ...deck import DATA_FILES, FULL_DUMP, FULL_DUMP_MODIFY, MELT_RECORD, effect_properties, ledger_terms, melt_record_modify, resume_deck, run_deck
-from ...effects import REGISTRY, StepState
+from ...effects import REGISTRY, Sparse, StepState
 from ...model import Model
 from ...stability import Timestep
 from ..base import Final, Segment
@@ -58,6 +59,7 @@ class LammpsEngine:
         laws = [(e, e.law(model)) for e in model.effects]
         self.laws = [(law, e.ledger_term, e.native(model)) for e, law in laws if law is not None]
         self.reach = model.contacts_in_callback  # the conduction law reads the ghost copies' temperatures
+        self._lib = kernels()  # C loops (slswf/core/native.py), or None: numpy
         storages = [s for s in (e.storage(model) for e in model.effects) if s is not None]
         if len(storages) > 1:
             raise ValueError("more than one enabled effect defines how heat is stored")
@@ -182,6 +184,9 @@ class LammpsEngine:
             self.tracker.observe(s.temperature, s.t, p["tpeak"], p["tpeak_time"], p["tfused"])
         for law, term, native in self.laws:
             q = law(s)
+            if isinstance(q, Sparse):  # a surface law: its heat added where it is not zero only
+                self._add_at(s.heatflow if not native else None, s.props[term] if fresh and term is not None else None, q)
+                continue
             if not native:
                 s.heatflow += q
             if fresh and term is not None:
@@ -191,6 +196,21 @@ class LammpsEngine:
                 self.side[k] = self.side.get(k, 0.0) + w * self.ts.dt
             if self.storage is not None:
                 self.storage.step(s)
+
+    def _add_at(self, heatflow: np.ndarray | None, ledger: np.ndarray | None, q: Sparse) -> None:
+        """heatflow[q.at] += q.values; ledger[q.at] += q.values dt (either may be None): in C where
+        built, a third of numpy's fancy indexing and a tenth of adding a whole array of zeros."""
+        at, v = q.at, q.values
+        if self._lib is not None and at.dtype == np.int64 and v.dtype == np.float64 and at.flags.c_contiguous \
+                and v.flags.c_contiguous and len(at) == len(v):
+            self._lib.slswf_add_heat_at(None if heatflow is None else heatflow.ctypes.data,
+                                        None if ledger is None else ledger.ctypes.data, at.ctypes.data, v.ctypes.data,
+                                        len(at), self.ts.dt)
+            return
+        if heatflow is not None:
+            heatflow[at] += v
+        if ledger is not None:
+            ledger[at] += v * self.ts.dt
 
     # -- the run -----------------------------------------------------------------------------------
 
