@@ -113,3 +113,15 @@ int64_t slswf_laser_runs_at(const int64_t *row_runs, const int64_t *run_j0, cons
     }
     return m;
 }
+
+/* A check of the compiled arithmetic, run once after loading (slswf/core/native.py): a product
+ * rounded before a subtraction (x * x - y: 0 without a fused multiply-add for x = 1 + 2^-30,
+ * y = 1 + 2^-29), a sum in its written order ((big + 1) - big: 0), and NaN unequal to itself. The
+ * values come as arguments, so that the compiler cannot fold them. */
+void slswf_arithmetic(double x, double y, double big, double nan_value, double *out) {
+    const double p = x * x;
+    out[0] = p - y;
+    const double s = big + 1.0;
+    out[1] = s + -big;
+    out[2] = nan_value != nan_value ? 1.0 : 0.0;
+}

@@ -32,6 +32,12 @@ def processor_grid(scene) -> str:
     return "processors      * * 1"
 
 
+def ghost_velocities(model: Model) -> bool:
+    """Whether the run's LAMMPS styles read the ghost atoms' velocities: the contact law (a moving
+    bed, or numerics.frozen_contacts = "lammps") and any effect that says so (sintering's bonds)."""
+    return not model.contacts_in_callback or any(e.ghost_velocities for e in model.effects)
+
+
 def effects_block(model: Model) -> str:
     effs = model.effects
     law = contact_law(model)
@@ -104,10 +110,11 @@ def run_deck(model: Model, ts: Timestep, version: str = "") -> str:
         t_initial=fmt(s.bed.temperature), cp=fmt(s.material.specific_heat),
         skin=fmt(0.2 * float(model.bed.radius.min())),
         neigh_modify="once yes" if frozen else "delay 0 every 1 check yes",
-        # ghost velocities are read by the contact law only; with the callback conducting on a
-        # frozen bed none is computed, and the ghosts' velocities were a third of what each step sent
-        # between ranks (58 us of a step's 190 us in communication at 1e5 particles on two ranks)
-        comm_modify="" if model.contacts_in_callback else "comm_modify     vel yes\n",
+        # ghost velocities are read by the contact law and by bond styles only; with the callback
+        # conducting on a frozen bed and no bonds, nothing reads them, and they were a third of what
+        # each step sent between ranks (about 50 of 170-190 us of communication a step at 1e5
+        # particles on two ranks)
+        comm_modify="comm_modify     vel yes\n" if ghost_velocities(model) else "",
         effects_block=effects_block(model), dump=dump, ledger_properties=props, ledger_columns=columns,
         atom_style=atom_style, read_data=read_data, processors=processor_grid(s),
         newton="newton          off on  # pairs: each rank has its atoms' whole heat flow when the callback reads it\n"

@@ -109,6 +109,8 @@ def test_frozen_bed_deck_computes_no_contact_forces():
     assert "comm_modify     vel yes" in text.splitlines()  # pair granular's damping reads them
     assert any(ln.startswith("pair_coeff") and "heat radius" in ln for ln in text.splitlines())
     assert any(ln.startswith("fix             plate all wall/gran") and "heat radius" in ln for ln in text.splitlines())
+    text = deck_for(small(effects=effects("conduction", "laser", "sintering")))  # a frozen bed with bonds
+    assert "pair_style      zero" in text and "comm_modify     vel yes" in text.splitlines()  # bond bpm/rotational reads them
 
 
 def test_mechanics_deck_integrates_and_rebuilds_neighbours():

@@ -7,6 +7,8 @@ import pytest
 
 from slswf import case
 from slswf.analysis import read_dump
+from slswf.engines import build_bed
+from slswf.model import Model
 
 from .conftest import effects, make_scene
 
@@ -165,3 +167,16 @@ def test_sintering_and_mechanics_leave_no_trace_when_off():
     m = Model(off, lattice_bed(off))
     text = run_deck(m, choose(m))
     assert "bond" not in text and "bpm" not in text and "nve" not in text.replace("convection", "")
+
+
+def test_sintering_on_a_frozen_bed_runs(tmp_path):
+    """Sintering without mechanics: the bed stays frozen and the callback conducts, but the bond
+    style reads the ghost atoms' velocities, so the deck keeps sending them (without them LAMMPS
+    stops: "Bond bpm/rotational requires ghost atoms store velocity")."""
+    s = make_scene(bed={"length": 0.4e-3, "width": 0.4e-3, "thickness": 0.2e-3, "particle_radius": 50e-6},
+                   laser={"path": [[0.3e-3, 0.2e-3], [0.1e-3, 0.2e-3]], "radius": 100e-6},
+                   effects=effects("conduction", "laser", "sintering"))
+    b = build_bed(s)
+    assert Model(s, b).contacts_in_callback
+    summ = case.run(s, tmp_path / "c", bed=b)
+    assert summ["status"] == "ok", summ.get("error")

@@ -21,8 +21,8 @@ from slswf.model import Model
 
 from .conftest import make_scene
 
-HAVE_CC = shutil.which(native.compiler()) is not None
-needs_cc = pytest.mark.skipif(not HAVE_CC, reason=f"no C compiler {native.compiler()!r}: the kernels cannot be built here "
+HAVE_CC = shutil.which(native.compiler()[0]) is not None
+needs_cc = pytest.mark.skipif(not HAVE_CC, reason=f"no C compiler {native.compiler()[0]!r}: the kernels cannot be built here "
                                                   f"(.ci/run installs gcc)")
 A = 0.9
 
@@ -33,6 +33,8 @@ def kernels_on(monkeypatch):
     monkeypatch.delenv("SLSWF_NATIVE", raising=False)
     native.reset()
     lib = native.kernels()
+    if HAVE_CC:
+        assert lib is not None, "a compiler is here but the kernels were not built: the tests would compare numpy with numpy"
     yield lib
     native.reset()
 
@@ -51,27 +53,62 @@ def test_the_kernels_are_built_once_and_kept(kernels_on):
     process (here: the cache of loaded kernels forgotten) loads that file instead of building again."""
     assert kernels_on is not None
     source = (Path(native.__file__).resolve().parents[2] / "fixes" / native.SOURCE).read_text()
-    path = native.library_path(source, native.compiler())
-    assert path.exists() and path.parent == native.cache_folder()
+    path = native.library_path(source, native.compiler_identity(native.compiler()))
+    assert path.exists() and path.parent == native.cache_folder() and path.with_suffix(".sha256").exists()
     before = path.stat().st_mtime_ns
     native.reset()
     assert native.kernels() is not None and path.stat().st_mtime_ns == before
 
 
 @needs_cc
-def test_a_damaged_library_is_built_again(kernels_on, monkeypatch):
-    """A file in the library's place that does not load (a disk that filled up) is built again."""
+@pytest.mark.parametrize("damage", ["garbage", "truncated"])
+def test_a_damaged_library_is_built_again(kernels_on, monkeypatch, tmp_path, damage):
+    """A file in the library's place that is not the one built (a disk that filled up, a copy cut
+    short: loading a truncated library can kill the process) is built again, without a warning."""
+    monkeypatch.setenv("SLSWF_CACHE", str(tmp_path))  # a fresh folder: dlopen must not hand back the fixture's library
     source = (Path(native.__file__).resolve().parents[2] / "fixes" / native.SOURCE).read_text()
-    # a fresh name (the compiler by its full path): dlopen must not hand back the fixture's library
-    monkeypatch.setenv("CC", shutil.which(native.compiler()))
-    path = native.library_path(source, native.compiler())
+    path = native.library_path(source, native.compiler_identity(native.compiler()))
     path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_bytes(b"not a shared library")
+    good = Path(kernels_on._name).read_bytes()
+    path.write_bytes(b"not a shared library" if damage == "garbage" else good[: len(good) // 3])
+    path.with_suffix(".sha256").write_text(hashlib.sha256(good).hexdigest())
     native.reset()
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         assert native.kernels() is not None
-    assert path.read_bytes()[:4] == b"\x7fELF"
+    assert path.read_bytes()[:4] == b"\x7fELF" and len(path.read_bytes()) == len(good)
+
+
+@needs_cc
+@pytest.mark.parametrize("flags", [("-ffast-math",), ("-mfma", "-ffp-contract=fast")])
+def test_a_compiler_that_rounds_otherwise_is_not_used(monkeypatch, tmp_path, flags):
+    """Code built with fast math or fused multiply-adds would give other last bits than numpy: the
+    check after loading finds it, says so, and slswf runs numpy."""
+    if "-mfma" in flags and "fma" not in Path("/proc/cpuinfo").read_text():
+        pytest.skip("this CPU has no fused multiply-add")
+    monkeypatch.setenv("SLSWF_CACHE", str(tmp_path))
+    monkeypatch.delenv("SLSWF_NATIVE", raising=False)
+    monkeypatch.setattr(native, "FLAGS", ("-O2", "-std=c99", "-fPIC", "-shared", *flags))
+    native.reset()
+    try:
+        with pytest.warns(RuntimeWarning, match="does not keep .*use another CC"):
+            assert native.kernels() is None
+    finally:
+        native.reset()
+
+
+@needs_cc
+def test_a_compiler_named_with_its_options_is_found(monkeypatch, tmp_path):
+    monkeypatch.setenv("SLSWF_CACHE", str(tmp_path))
+    monkeypatch.setenv("CC", f"{shutil.which(native.compiler()[0])} -DSLSWF_UNUSED=1")
+    monkeypatch.delenv("SLSWF_NATIVE", raising=False)
+    native.reset()
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")
+            assert native.kernels() is not None
+    finally:
+        native.reset()
 
 
 def test_without_a_compiler_the_loops_run_in_numpy(monkeypatch, tmp_path):
@@ -81,7 +118,7 @@ def test_without_a_compiler_the_loops_run_in_numpy(monkeypatch, tmp_path):
     monkeypatch.delenv("SLSWF_NATIVE", raising=False)
     native.reset()
     try:
-        with pytest.warns(RuntimeWarning, match="no C compiler .*no-such-cc.* in numpy.*install a C compiler"):
+        with pytest.warns(RuntimeWarning, match="no C compiler .*no-such-cc.*install one.*CC.*in numpy"):
             assert native.kernels() is None
         with warnings.catch_warnings():
             warnings.simplefilter("error")

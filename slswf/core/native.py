@@ -12,6 +12,7 @@ import ctypes
 import hashlib
 import os
 import platform
+import shlex
 import shutil
 import subprocess
 import tempfile
@@ -29,6 +30,7 @@ FLAGS = ("-O2", "-std=c99", "-fPIC", "-shared", "-ffp-contract=off", "-fno-fast-
 _SIGNATURES = {
     "slswf_observe": (None, [ctypes.c_void_p, ctypes.c_int64, ctypes.c_double, ctypes.c_double, ctypes.c_void_p,
                              ctypes.c_void_p, ctypes.c_void_p]),
+    "slswf_arithmetic": (None, [ctypes.c_double, ctypes.c_double, ctypes.c_double, ctypes.c_double, ctypes.c_void_p]),
     "slswf_add_heat_at": (None, [ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_int64, ctypes.c_double]),
     "slswf_laser_runs_at": (ctypes.c_int64, [ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_int64,
                                              ctypes.c_int64, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_double, ctypes.c_void_p,
@@ -40,25 +42,44 @@ _SIGNATURES = {
 _state: dict[str, object] = {}  # "lib": the loaded kernels or None, once tried in this process
 
 
-def compiler() -> str:
-    return os.environ.get("CC", "cc")
+def compiler() -> list[str]:
+    """The C compiler's command: $CC split as a shell would (e.g. "ccache gcc"), else cc."""
+    return shlex.split(os.environ.get("CC", "cc")) or ["cc"]
 
 
 def cache_folder() -> Path:
     return Path(os.environ.get("SLSWF_CACHE", Path.home() / ".cache" / "slswf")) / "native"
 
 
-def library_path(source: str, cc: str) -> Path:
-    """Where the library built from `source` by `cc` is kept: one file per source text, compiler and
-    machine type (a home folder shared by the nodes of a cluster may hold several)."""
-    key = hashlib.sha256("\0".join([source, cc, *FLAGS, platform.system(), platform.machine()]).encode()).hexdigest()[:16]
+def compiler_identity(cc: list[str]) -> str:
+    """What the compiler says it is and builds for (its version line and target), so that a home
+    folder shared by cluster nodes with different compilers keeps one library for each."""
+    out = []
+    for flag in ("--version", "-dumpmachine"):
+        try:
+            res = subprocess.run([*cc, flag], capture_output=True, text=True, timeout=30)
+            out.append((res.stdout or res.stderr).strip().splitlines()[0] if (res.stdout or res.stderr).strip() else "")
+        except (OSError, subprocess.TimeoutExpired):
+            out.append("")
+    return "|".join(out)
+
+
+def library_path(source: str, identity: str) -> Path:
+    """Where the library built from `source` by the compiler `identity` is kept: one file per
+    source text, compiler, flags and machine type."""
+    key = hashlib.sha256("\0".join([source, identity, *FLAGS, platform.system(), platform.machine()]).encode()).hexdigest()[:16]
     return cache_folder() / f"step_kernels-{key}.so"
 
 
-def build(source: str, target: Path, cc: str) -> str | None:
-    """Compile `source` into `target`; None on success, else why it failed."""
-    if shutil.which(cc) is None:
-        return f"no C compiler {cc!r} on PATH"
+def _digest(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def build(source: str, target: Path, cc: list[str]) -> str | None:
+    """Compile `source` into `target` (with its digest beside it, `.sha256`); None on success, else
+    why it failed and what to do."""
+    if shutil.which(cc[0]) is None:
+        return f"no C compiler {cc[0]!r} on PATH; install one (e.g. apt-get install gcc) or name it in CC"
     try:
         target.parent.mkdir(parents=True, exist_ok=True)
         with tempfile.TemporaryDirectory(dir=target.parent) as work:
@@ -66,23 +87,51 @@ def build(source: str, target: Path, cc: str) -> str | None:
             src.write_text(source)
             out = Path(work) / target.name
             try:
-                res = subprocess.run([cc, *FLAGS, "-o", str(out), str(src)], capture_output=True, text=True, timeout=120)
+                res = subprocess.run([*cc, *FLAGS, "-o", str(out), str(src)], capture_output=True, text=True, timeout=120)
             except (OSError, subprocess.TimeoutExpired) as e:
-                return f"{cc} failed: {e}"
-            if res.returncode != 0:
-                return f"{cc} failed: {(res.stderr or res.stdout).strip()[-500:]}"
+                return f"{' '.join(cc)} failed: {e}; check CC"
+            if res.returncode != 0 or not out.exists():
+                said = (res.stderr or res.stdout).strip()[-500:] or f"exit status {res.returncode}"
+                return f"{' '.join(cc)} failed: {said}; check CC"
+            digest = Path(work) / "digest"
+            digest.write_text(_digest(out))
+            for f in (out, digest):  # on disk before it is renamed into place: a node that crashes leaves no half file
+                with open(f, "rb") as fh:
+                    os.fsync(fh.fileno())
             os.replace(out, target)  # atomic: another process sees no file or the whole file
+            os.replace(digest, target.with_suffix(".sha256"))
     except OSError as e:  # a cache folder that cannot be written (a read-only home)
         return f"cannot write {target.parent}: {e.strerror or e}; set SLSWF_CACHE to a writable folder"
     return None
 
 
+def _intact(path: Path) -> bool:
+    """The file is the one that was built: loading a truncated library can kill the process (SIGBUS)."""
+    try:
+        return path.with_suffix(".sha256").read_text().strip() == _digest(path)
+    except OSError:
+        return False
+
+
 def _load(path: Path) -> ctypes.CDLL:
     lib = ctypes.CDLL(str(path))
     for name, (res, args) in _SIGNATURES.items():
-        fn = getattr(lib, name)
+        fn = getattr(lib, name)  # AttributeError: a library of another source
         fn.restype, fn.argtypes = res, args
     return lib
+
+
+def _arithmetic_is_numpys(lib: ctypes.CDLL) -> str | None:
+    """None if the compiled code rounds as numpy does (no fused multiply-add, no reassociation, NaN
+    unequal to itself), else what differs: a compiler that ignores -ffp-contract=off or does fast
+    math by default (some do) would give other last bits, so its library is not used."""
+    x = 1.0 + 2.0 ** -30
+    got = (ctypes.c_double * 3)()
+    lib.slswf_arithmetic(x, 1.0 + 2.0 ** -29, 1e16, float("nan"), got)
+    want = (x * x - (1.0 + 2.0 ** -29), (1e16 + 1.0) + -1e16, 1.0)
+    names = ("a product rounded before the subtraction", "a sum in its written order", "NaN unequal to itself")
+    bad = [name for name, g, w in zip(names, got, want) if g != w]
+    return None if not bad else "the compiled code does not keep " + ", ".join(bad) + "; use another CC"
 
 
 def kernels() -> ctypes.CDLL | None:
@@ -94,21 +143,20 @@ def kernels() -> ctypes.CDLL | None:
     if os.environ.get("SLSWF_NATIVE", "1") != "0":
         source = (folder("fixes") / SOURCE).read_text()
         cc = compiler()
-        path = library_path(source, cc)
-        why = None if path.exists() else build(source, path, cc)
+        path = library_path(source, compiler_identity(cc))
+        why = None if path.exists() and _intact(path) else build(source, path, cc)
         if why is None:
             try:
                 lib = _load(path)
-            except OSError:  # a damaged file (a disk that filled up): built again, once
-                why = build(source, path, cc)
-                try:
-                    lib = _load(path) if why is None else None
-                except OSError as e:
-                    why = f"cannot load {path}: {e}"
+            except (OSError, AttributeError) as e:
+                lib, why = None, f"cannot load {path}: {e}; delete it to build it again"
+        if lib is not None:
+            why = _arithmetic_is_numpys(lib)
+            if why is not None:
+                lib = None
         if why is not None:
-            warnings.warn(f"slswf's native step kernels are not available ({why}): the per-step loops run in numpy, "
-                          f"with the same results, slower at large beds; install a C compiler (e.g. apt-get install gcc) "
-                          f"to build them", RuntimeWarning, stacklevel=2)
+            warnings.warn(f"slswf's native step kernels are not used ({why}): the per-step loops run in numpy, with the "
+                          f"same results, slower at large beds", RuntimeWarning, stacklevel=2)
     _state["lib"] = lib
     return lib
 

@@ -208,6 +208,7 @@ class Effect:
     atom_style: str | None = None  # e.g. "bpm/sphere"; None: the default "sphere"
     uses_contacts: bool = False  # needs the granular pair style
     uses_plate_wall: bool = False  # needs the floor wall
+    ghost_velocities: bool = False  # its LAMMPS styles read the ghost atoms' velocities (a bond style)
     properties: tuple[str, ...] = ()  # per-atom properties it keeps (d_<name>), carried across ranks
     moves_atoms: bool = False  # particles move (neighbour lists rebuilt, atoms change ranks)
     outputs: tuple[str, ...] = ()  # files it writes into the case folder (removed before a rerun)

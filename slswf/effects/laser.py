@@ -54,7 +54,8 @@ class SurfaceExposure:
         who = owner[ix, j0]
         lit = who >= 0
         self.run_ix, self.run_j0, self.run_j1, self.run_owner = (np.ascontiguousarray(a[lit], dtype=np.int64) for a in (ix, j0, j1, who))
-        self.row_runs = np.searchsorted(self.run_ix, np.arange(nx + 1))  # runs of row i: row_runs[i]:row_runs[i + 1]
+        # runs of row i: row_runs[i]:row_runs[i + 1] (int64, as the C kernels take them)
+        self.row_runs = np.searchsorted(self.run_ix, np.arange(nx + 1)).astype(np.int64)
         self._rank: tuple | None = None
         self._lib = native.kernels()
         self._acc: tuple[np.ndarray, np.ndarray] | None = None
@@ -134,7 +135,7 @@ class SurfaceExposure:
             where = np.full(self.n, -1, dtype=np.int64)
             where[rows] = np.arange(len(rows))
             mine = where[self.run_owner] >= 0
-            self._rank = (rows, np.searchsorted(self.run_ix[mine], np.arange(self.owner.shape[0] + 1)), self.run_j0[mine],
+            self._rank = (rows, np.searchsorted(self.run_ix[mine], np.arange(self.owner.shape[0] + 1)).astype(np.int64), self.run_j0[mine],
                           self.run_j1[mine], where[self.run_owner[mine]])
         return self._rank[1:]
 

@@ -110,6 +110,7 @@ class Sintering(Effect):
     doc = "bonds between hot, slow, lightly loaded particles in contact (section 2.5)"
     tables = {"sintering": TABLE}
     atom_style = "bpm/sphere"
+    ghost_velocities = True  # bond_style bpm/rotational refuses to run without them, on a frozen bed too
     outputs = (BONDS,)
 
     def fragment(self, model) -> str:

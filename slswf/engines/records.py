@@ -27,8 +27,9 @@ BAD_NONFINITE, BAD_LOW, BAD_HIGH, BAD_CEILING = 1.0, 2.0, 3.0, 4.0
 
 
 def _native_ok(*arrays: np.ndarray) -> bool:
-    """Arrays a native kernel can work on in place: contiguous float64."""
-    return all(a.dtype == np.float64 and a.flags.c_contiguous for a in arrays)
+    """Arrays a native kernel can work on in place: contiguous float64, all of one length (the
+    kernel takes the first's; numpy would raise on a mismatch, C would write past the end)."""
+    return all(a.dtype == np.float64 and a.flags.c_contiguous and len(a) == len(arrays[0]) for a in arrays)
 
 
 class Tracker:
@@ -45,7 +46,7 @@ class Tracker:
         """Temperatures at time t: raise peaks, stamp their times and the first time fused (in place)."""
         if self._lib is not None and _native_ok(temperature, peak, t_peak, t_fused):
             self._lib.slswf_observe(temperature.ctypes.data, len(temperature), t, self.t_fuse, peak.ctypes.data,
-                                    t_peak.ctypes.data, t_fused.ctypes.data)  # one pass, not six (fixes/step_kernels.c)
+                                    t_peak.ctypes.data, t_fused.ctypes.data)  # two passes, not six (fixes/step_kernels.c)
             return
         # whole-array masks, not index lists: while a bed heats most particles are hotter than
         # ever every step, and gathering them by index costs four times as much (1e5 particles)
