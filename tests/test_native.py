@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import hashlib
 import shutil
+import subprocess
+import time
 import warnings
 from pathlib import Path
 
@@ -258,6 +260,49 @@ def test_a_cache_that_cannot_be_written_falls_back_to_numpy(monkeypatch, tmp_pat
     native.reset()
     try:
         with pytest.warns(RuntimeWarning, match="cannot write .*not-a-folder.*set SLSWF_CACHE to a writable folder"):
+            assert native.kernels() is None
+    finally:
+        native.reset()
+
+
+@pytest.mark.parametrize("hangs_on", ["everything", "the build"])
+def test_a_compiler_that_hangs_is_stopped_and_not_tried_again(monkeypatch, tmp_path, hangs_on):
+    """A compiler that never answers (a wrapper waiting for a licence server), asked its version or
+    only when it builds, is stopped after the timeout with everything it started, and the failure
+    is kept: the next process (the cache of loaded kernels forgotten) does not wait again, and
+    says how to retry."""
+    cc = tmp_path / "slow-cc"
+    answer = "" if hangs_on == "everything" else 'case "$1" in --version|-dumpmachine) echo slow-cc 1.0; exit 0;; esac\n'
+    cc.write_text(f"#!/bin/sh\n{answer}sleep 30 &\nsleep 30\n")
+    cc.chmod(0o755)
+    monkeypatch.setenv("SLSWF_CACHE", str(tmp_path / "cache"))
+    monkeypatch.setenv("CC", str(cc))
+    monkeypatch.delenv("SLSWF_NATIVE", raising=False)
+    monkeypatch.setattr(native, "COMPILE_TIMEOUT", 1)
+    monkeypatch.setattr(native, "IDENTITY_TIMEOUT", 1)
+    native.reset()
+    try:
+        t = time.perf_counter()
+        with pytest.warns(RuntimeWarning, match="no answer after"):
+            assert native.kernels() is None
+        assert time.perf_counter() - t < 10
+        assert subprocess.run(["pgrep", "-f", "sleep 30"], capture_output=True).returncode != 0  # nothing left running
+        native.reset()
+        t = time.perf_counter()
+        with pytest.warns(RuntimeWarning, match="an earlier try; delete .*failed to try again"):
+            assert native.kernels() is None
+        assert time.perf_counter() - t < 0.9
+    finally:
+        native.reset()
+
+
+@pytest.mark.parametrize("value", ["0", "false", "OFF", "no"])
+def test_slswf_native_off_values(monkeypatch, value):
+    monkeypatch.setenv("SLSWF_NATIVE", value)
+    native.reset()
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")
             assert native.kernels() is None
     finally:
         native.reset()

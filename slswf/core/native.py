@@ -4,8 +4,12 @@ operations in numpy, with the same numbers (tests/test_native.py).
 
 The library is built once per source and compiler into the cache (`$SLSWF_CACHE`, else
 ~/.cache/slswf, under `native/`), written to a private name and renamed into place, so that the
-MPI ranks or Slurm tasks that build it at once do not read a half-written file. `SLSWF_NATIVE=0`
-turns the kernels off (the numpy path); `CC` names the compiler (else `cc`)."""
+MPI ranks or Slurm tasks that build it at once do not read a half-written file; its digest lies
+beside it (`.sha256`), and a build that failed leaves its reason (`.failed`) so that later
+processes do not try again. After loading, a check of the compiled arithmetic (no fused
+multiply-add, no reassociation, NaN) keeps a compiler that rounds otherwise from being used.
+`SLSWF_NATIVE=0` (or false, off, no) turns the kernels off (the numpy path); `CC` names the
+compiler (else `cc`), split as a shell would."""
 from __future__ import annotations
 
 import ctypes
@@ -14,6 +18,7 @@ import os
 import platform
 import shlex
 import shutil
+import signal
 import subprocess
 import tempfile
 import warnings
@@ -39,6 +44,11 @@ _SIGNATURES = {
                                  ctypes.c_void_p, ctypes.c_void_p, ctypes.c_double, ctypes.c_void_p, ctypes.c_int64, ctypes.c_void_p]),
 }
 
+COMPILE_TIMEOUT = 60  # s; gcc takes 0.1 s
+IDENTITY_TIMEOUT = 10  # s, for `cc --version`
+TIMED_OUT = 124
+OFF = ("0", "false", "off", "no")  # values of SLSWF_NATIVE that turn the kernels off
+
 _state: dict[str, object] = {}  # "lib": the loaded kernels or None, once tried in this process
 
 
@@ -51,16 +61,26 @@ def cache_folder() -> Path:
     return Path(os.environ.get("SLSWF_CACHE", Path.home() / ".cache" / "slswf")) / "native"
 
 
-def compiler_identity(cc: list[str]) -> str:
-    """What the compiler says it is and builds for (its version line and target), so that a home
-    folder shared by cluster nodes with different compilers keeps one library for each."""
-    out = []
+def _cpu_flags() -> str:
+    """The CPU's instruction-set flags (Linux): a compiler wrapper that builds for the CPU it runs on
+    (-march) would put a library that kills other nodes (SIGILL) into a home folder they share."""
+    try:
+        with open("/proc/cpuinfo") as f:
+            return next((ln.split(":", 1)[1].strip() for ln in f if ln.startswith(("flags", "Features"))), "")
+    except OSError:
+        return ""
+
+
+def compiler_identity(cc: list[str]) -> str | None:
+    """What the compiler says it is and builds for (its version line and target), and the CPU's
+    instruction sets, so that a home folder shared by cluster nodes with different compilers or
+    CPUs keeps one library for each; None if the compiler does not answer."""
+    out = [_cpu_flags()]
     for flag in ("--version", "-dumpmachine"):
-        try:
-            res = subprocess.run([*cc, flag], capture_output=True, text=True, timeout=30)
-            out.append((res.stdout or res.stderr).strip().splitlines()[0] if (res.stdout or res.stderr).strip() else "")
-        except (OSError, subprocess.TimeoutExpired):
-            out.append("")
+        code, said = _run([*cc, flag], IDENTITY_TIMEOUT)
+        if code == TIMED_OUT:
+            return None
+        out.append(said.splitlines()[0] if said else "")
     return "|".join(out)
 
 
@@ -86,13 +106,9 @@ def build(source: str, target: Path, cc: list[str]) -> str | None:
             src = Path(work) / SOURCE
             src.write_text(source)
             out = Path(work) / target.name
-            try:
-                res = subprocess.run([*cc, *FLAGS, "-o", str(out), str(src)], capture_output=True, text=True, timeout=120)
-            except (OSError, subprocess.TimeoutExpired) as e:
-                return f"{' '.join(cc)} failed: {e}; check CC"
-            if res.returncode != 0 or not out.exists():
-                said = (res.stderr or res.stdout).strip()[-500:] or f"exit status {res.returncode}"
-                return f"{' '.join(cc)} failed: {said}; check CC"
+            code, said = _run([*cc, *FLAGS, "-o", str(out), str(src)], COMPILE_TIMEOUT)
+            if code != 0 or not out.exists():
+                return f"{' '.join(cc)} failed: {said or f'exit status {code}, no library written'}; check CC"
             digest = Path(work) / "digest"
             digest.write_text(_digest(out))
             for f in (out, digest):  # on disk before it is renamed into place: a node that crashes leaves no half file
@@ -103,6 +119,22 @@ def build(source: str, target: Path, cc: list[str]) -> str | None:
     except OSError as e:  # a cache folder that cannot be written (a read-only home)
         return f"cannot write {target.parent}: {e.strerror or e}; set SLSWF_CACHE to a writable folder"
     return None
+
+
+def _run(command: list[str], timeout: float) -> tuple[int, str]:
+    """(exit status, what it said) of a command, stopped with everything it started after `timeout`
+    s (TIMED_OUT: a compiler wrapper waiting for a licence server or a stuck file system)."""
+    try:
+        proc = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, start_new_session=True)
+    except OSError as e:
+        return 127, str(e)
+    try:
+        said, _ = proc.communicate(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        os.killpg(proc.pid, signal.SIGKILL)
+        proc.communicate()
+        return TIMED_OUT, f"no answer after {timeout:g} s"
+    return proc.returncode, (said or "").strip()[-500:]
 
 
 def _intact(path: Path) -> bool:
@@ -140,16 +172,33 @@ def kernels() -> ctypes.CDLL | None:
     if "lib" in _state:
         return _state["lib"]  # type: ignore[return-value]
     lib = None
-    if os.environ.get("SLSWF_NATIVE", "1") != "0":
+    if os.environ.get("SLSWF_NATIVE", "1").strip().lower() not in OFF:
         source = (folder("fixes") / SOURCE).read_text()
         cc = compiler()
-        path = library_path(source, compiler_identity(cc))
-        why = None if path.exists() and _intact(path) else build(source, path, cc)
-        if why is None:
+        # a build that failed (a compiler that hangs or fails) is not tried again by every process
+        failed = cache_folder() / f"step_kernels-{hashlib.sha256((source + shlex.join(cc)).encode()).hexdigest()[:16]}.failed"
+        path = None
+        if failed.exists():
+            why = f"{failed.read_text().strip()} (an earlier try; delete {failed} to try again)"
+        else:
+            identity = compiler_identity(cc) if shutil.which(cc[0]) else ""
+            if identity is None:
+                why = f"{shlex.join(cc)} gave no answer after {IDENTITY_TIMEOUT:g} s; check CC"
+            else:
+                path = library_path(source, identity)
+                why = None if path.exists() and _intact(path) else build(source, path, cc)
+            if why is not None and shutil.which(cc[0]):  # (no compiler: found at once, and may be installed later)
+                try:
+                    failed.parent.mkdir(parents=True, exist_ok=True)
+                    failed.write_text(why)
+                except OSError:
+                    pass
+        if why is None and path is not None:
             try:
                 lib = _load(path)
             except (OSError, AttributeError) as e:
-                lib, why = None, f"cannot load {path}: {e}; delete it to build it again"
+                lib, why = None, (f"cannot load {path}: {e}; on a folder mounted noexec set SLSWF_CACHE to another, "
+                                  f"else delete the file to build it again")
         if lib is not None:
             why = _arithmetic_is_numpys(lib)
             if why is not None:
