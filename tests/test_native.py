@@ -84,8 +84,10 @@ def test_a_damaged_library_is_built_again(kernels_on, monkeypatch, tmp_path, dam
 @needs_cc
 @pytest.mark.parametrize("flags", [("-ffast-math",), ("-mfma", "-ffp-contract=fast")])
 def test_a_compiler_that_rounds_otherwise_is_not_used(monkeypatch, tmp_path, flags):
-    """Code built with fast math or fused multiply-adds would give other last bits than numpy: the
-    check after loading finds it, says so, and slswf runs numpy."""
+    """Code built with fast math or fused multiply-adds would give other last bits than numpy (and
+    a library built with fast math can set the whole process to flush tiny numbers to zero when it
+    is loaded): the trial process finds it before this process loads it, says so, and slswf runs
+    numpy; this process's arithmetic is untouched."""
     if "-mfma" in flags and "fma" not in Path("/proc/cpuinfo").read_text():
         pytest.skip("this CPU has no fused multiply-add")
     monkeypatch.setenv("SLSWF_CACHE", str(tmp_path))
@@ -95,6 +97,8 @@ def test_a_compiler_that_rounds_otherwise_is_not_used(monkeypatch, tmp_path, fla
     try:
         with pytest.warns(RuntimeWarning, match="does not keep .*use another CC"):
             assert native.kernels() is None
+        assert (2.0 ** -1000) * (2.0 ** -60) != 0.0  # this process still keeps numbers below 2^-1022
+        assert not list(tmp_path.rglob("*.so"))  # never put in place
     finally:
         native.reset()
 

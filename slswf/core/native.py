@@ -6,8 +6,10 @@ The library is built once per source and compiler into the cache (`$SLSWF_CACHE`
 ~/.cache/slswf, under `native/`), written to a private name and renamed into place, so that the
 MPI ranks or Slurm tasks that build it at once do not read a half-written file; its digest lies
 beside it (`.sha256`), and a build that failed leaves its reason (`.failed`) so that later
-processes do not try again. After loading, a check of the compiled arithmetic (no fused
-multiply-add, no reassociation, NaN) keeps a compiler that rounds otherwise from being used.
+processes do not try again. A new library is first loaded in a trial process, which checks the
+compiled arithmetic (no fused multiply-add, no reassociation, NaN, numbers below 2^-1022 kept:
+loading a library built with fast math can set the whole process to flush them): one that fails
+is not used, so a compiler that rounds otherwise cannot change this process's numbers.
 `SLSWF_NATIVE=0` (or false, off, no) turns the kernels off (the numpy path); `CC` names the
 compiler (else `cc`), split as a shell would."""
 from __future__ import annotations
@@ -20,6 +22,7 @@ import shlex
 import shutil
 import signal
 import subprocess
+import sys
 import tempfile
 import warnings
 from pathlib import Path
@@ -109,6 +112,9 @@ def build(source: str, target: Path, cc: list[str]) -> str | None:
             code, said = _run([*cc, *FLAGS, "-o", str(out), str(src)], COMPILE_TIMEOUT)
             if code != 0 or not out.exists():
                 return f"{' '.join(cc)} failed: {said or f'exit status {code}, no library written'}; check CC"
+            why = _trial(out)
+            if why is not None:
+                return why
             digest = Path(work) / "digest"
             digest.write_text(_digest(out))
             for f in (out, digest):  # on disk before it is renamed into place: a node that crashes leaves no half file
@@ -153,17 +159,47 @@ def _load(path: Path) -> ctypes.CDLL:
     return lib
 
 
+_NAMES = ("a product rounded before the subtraction", "a sum in its written order", "NaN unequal to itself")
+
+# run in a new process on a library just built, before it is put in place: loading a library built
+# with fast math can set the processor to flush tiny numbers to zero for the whole process (GCC's
+# crtfastmath), and one built for another CPU can kill it; only a library that passes is loaded here
+_TRIAL = r"""
+import ctypes, sys
+lib = ctypes.CDLL(sys.argv[1])
+f = lib.slswf_arithmetic
+f.restype, f.argtypes = None, [ctypes.c_double] * 4 + [ctypes.c_void_p]
+x = 1.0 + 2.0 ** -30
+got = (ctypes.c_double * 3)()
+f(x, 1.0 + 2.0 ** -29, 1e16, float("nan"), got)
+want = (x * x - (1.0 + 2.0 ** -29), (1e16 + 1.0) + -1e16, 1.0)
+bad = [n for n, g, w in zip(sys.argv[2].split("|"), got, want) if g != w]
+if (2.0 ** -1000) * (2.0 ** -60) == 0.0:
+    bad.append("numbers below 2^-1022 (loading it flushes them to zero in the whole process)")
+print("; ".join(bad))
+"""
+
+
 def _arithmetic_is_numpys(lib: ctypes.CDLL) -> str | None:
     """None if the compiled code rounds as numpy does (no fused multiply-add, no reassociation, NaN
-    unequal to itself), else what differs: a compiler that ignores -ffp-contract=off or does fast
-    math by default (some do) would give other last bits, so its library is not used."""
+    unequal to itself, numbers below 2^-1022 kept), else what differs: a compiler that ignores
+    -ffp-contract=off or does fast math by default (some do) would give other last bits."""
     x = 1.0 + 2.0 ** -30
     got = (ctypes.c_double * 3)()
     lib.slswf_arithmetic(x, 1.0 + 2.0 ** -29, 1e16, float("nan"), got)
     want = (x * x - (1.0 + 2.0 ** -29), (1e16 + 1.0) + -1e16, 1.0)
-    names = ("a product rounded before the subtraction", "a sum in its written order", "NaN unequal to itself")
-    bad = [name for name, g, w in zip(names, got, want) if g != w]
+    bad = [name for name, g, w in zip(_NAMES, got, want) if g != w]
+    if (2.0 ** -1000) * (2.0 ** -60) == 0.0:
+        bad.append("numbers below 2^-1022")
     return None if not bad else "the compiled code does not keep " + ", ".join(bad) + "; use another CC"
+
+
+def _trial(path: Path) -> str | None:
+    """None if the library loads and computes as numpy does in a new process (_TRIAL), else why not."""
+    code, said = _run([sys.executable, "-c", _TRIAL, str(path), "|".join(_NAMES)], COMPILE_TIMEOUT)
+    if code != 0:
+        return f"loading the library killed a trial process ({said[-200:] or f'exit status {code}'}); use another CC"
+    return None if not said else f"the compiled code does not keep {said}; use another CC"
 
 
 def kernels() -> ctypes.CDLL | None:
