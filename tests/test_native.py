@@ -3,6 +3,7 @@ same numbers as numpy to the bit, and the numpy path where no compiler is found.
 from __future__ import annotations
 
 import hashlib
+import os
 import shutil
 import subprocess
 import time
@@ -277,7 +278,8 @@ def test_a_compiler_that_hangs_is_stopped_and_not_tried_again(monkeypatch, tmp_p
     says how to retry."""
     cc = tmp_path / "slow-cc"
     answer = "" if hangs_on == "everything" else 'case "$1" in --version|-dumpmachine) echo slow-cc 1.0; exit 0;; esac\n'
-    cc.write_text(f"#!/bin/sh\n{answer}sleep 30 &\nsleep 30\n")
+    nap = f"sleep 30.{os.getpid()}"  # a command line of this test's own (another test run may share the machine)
+    cc.write_text(f"#!/bin/sh\n{answer}{nap} &\n{nap}\n")
     cc.chmod(0o755)
     monkeypatch.setenv("SLSWF_CACHE", str(tmp_path / "cache"))
     monkeypatch.setenv("CC", str(cc))
@@ -287,13 +289,13 @@ def test_a_compiler_that_hangs_is_stopped_and_not_tried_again(monkeypatch, tmp_p
     native.reset()
     try:
         t = time.perf_counter()
-        with pytest.warns(RuntimeWarning, match="no answer after"):
+        with pytest.warns(RuntimeWarning, match="no answer to --version after 1 s|did not finish a build in 1 s"):
             assert native.kernels() is None
         assert time.perf_counter() - t < 10
-        assert subprocess.run(["pgrep", "-f", "sleep 30"], capture_output=True).returncode != 0  # nothing left running
+        assert subprocess.run(["pgrep", "-f", nap], capture_output=True).returncode != 0  # nothing left running
         native.reset()
         t = time.perf_counter()
-        with pytest.warns(RuntimeWarning, match="an earlier try; delete .*failed to try again"):
+        with pytest.warns(RuntimeWarning, match="an earlier try; tried again 60 minutes after it, or delete .*hung"):
             assert native.kernels() is None
         assert time.perf_counter() - t < 0.9
     finally:
@@ -308,5 +310,69 @@ def test_slswf_native_off_values(monkeypatch, value):
         with warnings.catch_warnings():
             warnings.simplefilter("error")
             assert native.kernels() is None
+    finally:
+        native.reset()
+
+
+def _script(path: Path, body: str) -> str:
+    path.write_text("#!/bin/sh\n" + body)
+    path.chmod(0o755)
+    return str(path)
+
+
+@needs_cc
+def test_a_compiler_that_refuses_the_source_is_remembered_and_a_good_library_wins(monkeypatch, tmp_path):
+    """A build the compiler refuses is remembered beside the library it would have made (the next
+    process does not build again, and says how to retry); a marker never outranks an intact
+    library of that key (one rank failed while another built it)."""
+    cc = _script(tmp_path / "bad-cc", 'case "$1" in --version|-dumpmachine) echo bad-cc 1.0; exit 0;; esac\necho "no" >&2; exit 1\n')
+    monkeypatch.setenv("SLSWF_CACHE", str(tmp_path / "cache"))
+    monkeypatch.setenv("CC", cc)
+    monkeypatch.delenv("SLSWF_NATIVE", raising=False)
+    native.reset()
+    try:
+        with pytest.warns(RuntimeWarning, match="bad-cc failed: no; check CC"):
+            assert native.kernels() is None
+        assert len(list((tmp_path / "cache" / "native").glob("*.failed"))) == 1
+        native.reset()
+        with pytest.warns(RuntimeWarning, match="an earlier build; delete .*failed to try again"):
+            assert native.kernels() is None
+        # a good compiler of the same key: its library in place, a stale marker beside it
+        monkeypatch.setenv("CC", shutil.which("cc") or "gcc")
+        native.reset()
+        lib = native.kernels()
+        assert lib is not None
+        Path(lib._name).with_suffix(".failed").write_text("a failure of another rank")
+        native.reset()
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")
+            assert native.kernels() is not None
+    finally:
+        native.reset()
+
+
+def test_a_cc_that_cannot_be_split_falls_back_to_numpy(monkeypatch):
+    monkeypatch.setenv("CC", "gcc 'unbalanced")
+    monkeypatch.delenv("SLSWF_NATIVE", raising=False)
+    native.reset()
+    try:
+        with pytest.warns(RuntimeWarning, match="cannot be split into words .*fix CC"):
+            assert native.kernels() is None
+    finally:
+        native.reset()
+
+
+@needs_cc
+def test_the_trial_load_is_not_fooled_by_what_python_prints(monkeypatch, tmp_path):
+    """The trial process is an isolated Python: start-up chatter (here every import's time on
+    stderr) is not taken for a failed check."""
+    monkeypatch.setenv("SLSWF_CACHE", str(tmp_path))
+    monkeypatch.setenv("PYTHONPROFILEIMPORTTIME", "1")
+    monkeypatch.delenv("SLSWF_NATIVE", raising=False)
+    native.reset()
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")
+            assert native.kernels() is not None
     finally:
         native.reset()

@@ -5,8 +5,9 @@ operations in numpy, with the same numbers (tests/test_native.py).
 The library is built once per source and compiler into the cache (`$SLSWF_CACHE`, else
 ~/.cache/slswf, under `native/`), written to a private name and renamed into place, so that the
 MPI ranks or Slurm tasks that build it at once do not read a half-written file; its digest lies
-beside it (`.sha256`), and a build that failed leaves its reason (`.failed`) so that later
-processes do not try again. A new library is first loaded in a trial process, which checks the
+beside it (`.sha256`). A build that fails for good (the compiler refuses the source, or its
+code rounds otherwise) leaves its reason beside the library (`.failed`), and a compiler that hangs
+is not asked again for an hour (`cc-*.hung`), so that later processes do not wait again. A new library is first loaded in a trial process, which checks the
 compiled arithmetic (no fused multiply-add, no reassociation, NaN, numbers below 2^-1022 kept:
 loading a library built with fast math can set the whole process to flush them): one that fails
 is not used, so a compiler that rounds otherwise cannot change this process's numbers.
@@ -24,6 +25,7 @@ import signal
 import subprocess
 import sys
 import tempfile
+import time
 import warnings
 from pathlib import Path
 
@@ -49,15 +51,30 @@ _SIGNATURES = {
 
 COMPILE_TIMEOUT = 60  # s; gcc takes 0.1 s
 IDENTITY_TIMEOUT = 10  # s, for `cc --version`
-TIMED_OUT = 124
+RETRY_AFTER = 3600  # s: a compiler that hung is tried again after this long
 OFF = ("0", "false", "off", "no")  # values of SLSWF_NATIVE that turn the kernels off
+TRIAL_MARK = "slswf-trial:"  # the trial process's one line of result
 
 _state: dict[str, object] = {}  # "lib": the loaded kernels or None, once tried in this process
 
 
+class Failure(Exception):
+    """Why the kernels cannot be used. `lasting`: it will happen again with the same source,
+    compiler and CPU (the compiler refused the source, or its code rounds otherwise), so it is
+    remembered beside the library; a timeout or a file-system error is not."""
+
+    def __init__(self, why: str, lasting: bool = False):
+        super().__init__(why)
+        self.lasting = lasting
+
+
 def compiler() -> list[str]:
     """The C compiler's command: $CC split as a shell would (e.g. "ccache gcc"), else cc."""
-    return shlex.split(os.environ.get("CC", "cc")) or ["cc"]
+    text = os.environ.get("CC", "cc")
+    try:
+        return shlex.split(text) or ["cc"]
+    except ValueError as e:
+        raise Failure(f"CC={text!r} cannot be split into words as a shell would ({e}); fix CC") from None
 
 
 def cache_folder() -> Path:
@@ -74,17 +91,35 @@ def _cpu_flags() -> str:
         return ""
 
 
-def compiler_identity(cc: list[str]) -> str | None:
-    """What the compiler says it is and builds for (its version line and target), and the CPU's
-    instruction sets, so that a home folder shared by cluster nodes with different compilers or
-    CPUs keeps one library for each; None if the compiler does not answer."""
-    out = [_cpu_flags()]
+def _hung_marker(cc: list[str]) -> Path:
+    return cache_folder() / f"cc-{hashlib.sha256(shlex.join(cc).encode()).hexdigest()[:16]}.hung"
+
+
+def compiler_identity(cc: list[str]) -> str:
+    """The compiler as a build depends on it: its command, the file it runs (path, size, time), what
+    it says of its version and target (whole), and the CPU's instruction sets, so that a home
+    folder shared by nodes with different compilers or CPUs keeps one library for each. A compiler
+    that does not answer raises Failure (and is not asked again for RETRY_AFTER s)."""
+    exe = shutil.which(cc[0])
+    if exe is None:
+        raise Failure(f"no C compiler {cc[0]!r} on PATH; install one (e.g. apt-get install gcc) or name it in CC")
+    hung = _hung_marker(cc)
+    try:
+        if time.time() - hung.stat().st_mtime < RETRY_AFTER:
+            raise Failure(f"{hung.read_text().strip()} (an earlier try; tried again {RETRY_AFTER // 60} minutes after it, "
+                          f"or delete {hung})")
+    except OSError:
+        pass
+    st = os.stat(exe)
+    out = [shlex.join(cc), exe, str(st.st_size), str(st.st_mtime_ns), _cpu_flags()]
     for flag in ("--version", "-dumpmachine"):
-        code, said = _run([*cc, flag], IDENTITY_TIMEOUT)
-        if code == TIMED_OUT:
-            return None
-        out.append(said.splitlines()[0] if said else "")
-    return "|".join(out)
+        code, said, _ = _run([*cc, flag], IDENTITY_TIMEOUT)
+        if code is None:
+            why = f"{shlex.join(cc)} gave no answer to {flag} after {IDENTITY_TIMEOUT:g} s; check CC"
+            _write_marker(hung, why)
+            raise Failure(why)
+        out.append(said)
+    return "\0".join(out)
 
 
 def library_path(source: str, identity: str) -> Path:
@@ -98,23 +133,34 @@ def _digest(path: Path) -> str:
     return hashlib.sha256(path.read_bytes()).hexdigest()
 
 
-def build(source: str, target: Path, cc: list[str]) -> str | None:
-    """Compile `source` into `target` (with its digest beside it, `.sha256`); None on success, else
-    why it failed and what to do."""
-    if shutil.which(cc[0]) is None:
-        return f"no C compiler {cc[0]!r} on PATH; install one (e.g. apt-get install gcc) or name it in CC"
+def _write_marker(path: Path, why: str) -> None:
+    """Write a failure's reason beside the libraries, whole or not at all (best effort)."""
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_name(f".{path.name}.{os.getpid()}")
+        tmp.write_text(why)
+        os.replace(tmp, path)
+    except OSError:
+        pass
+
+
+def build(source: str, target: Path, cc: list[str]) -> None:
+    """Compile `source` into `target`, try it in a new process, and put it in place with its digest
+    beside it (`.sha256`); raises Failure."""
     try:
         target.parent.mkdir(parents=True, exist_ok=True)
         with tempfile.TemporaryDirectory(dir=target.parent) as work:
             src = Path(work) / SOURCE
             src.write_text(source)
             out = Path(work) / target.name
-            code, said = _run([*cc, *FLAGS, "-o", str(out), str(src)], COMPILE_TIMEOUT)
+            code, said, err = _run([*cc, *FLAGS, "-o", str(out), str(src)], COMPILE_TIMEOUT)
+            if code is None:
+                _write_marker(_hung_marker(cc), f"{shlex.join(cc)} did not finish a build in {COMPILE_TIMEOUT:g} s")
+                raise Failure(f"{shlex.join(cc)} did not finish a build in {COMPILE_TIMEOUT:g} s; check CC")
             if code != 0 or not out.exists():
-                return f"{' '.join(cc)} failed: {said or f'exit status {code}, no library written'}; check CC"
-            why = _trial(out)
-            if why is not None:
-                return why
+                told = (err or said)[-500:] or f"exit status {code}, no library written"
+                raise Failure(f"{shlex.join(cc)} failed: {told}; check CC", lasting=code != 0)
+            _trial(out)
             digest = Path(work) / "digest"
             digest.write_text(_digest(out))
             for f in (out, digest):  # on disk before it is renamed into place: a node that crashes leaves no half file
@@ -123,24 +169,28 @@ def build(source: str, target: Path, cc: list[str]) -> str | None:
             os.replace(out, target)  # atomic: another process sees no file or the whole file
             os.replace(digest, target.with_suffix(".sha256"))
     except OSError as e:  # a cache folder that cannot be written (a read-only home)
-        return f"cannot write {target.parent}: {e.strerror or e}; set SLSWF_CACHE to a writable folder"
-    return None
+        raise Failure(f"cannot write {target.parent}: {e.strerror or e}; set SLSWF_CACHE to a writable folder") from None
 
 
-def _run(command: list[str], timeout: float) -> tuple[int, str]:
-    """(exit status, what it said) of a command, stopped with everything it started after `timeout`
-    s (TIMED_OUT: a compiler wrapper waiting for a licence server or a stuck file system)."""
+def _run(command: list[str], timeout: float, env: dict | None = None) -> tuple[int | None, str, str]:
+    """(exit status, stdout, stderr) of a command; status None if it did not finish within `timeout`
+    s (a compiler wrapper waiting for a licence server or a stuck file system): it is stopped with
+    everything it started."""
     try:
-        proc = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, start_new_session=True)
+        proc = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True,
+                                env=env)
     except OSError as e:
-        return 127, str(e)
+        return 127, "", str(e)
     try:
-        said, _ = proc.communicate(timeout=timeout)
+        out, err = proc.communicate(timeout=timeout)
     except subprocess.TimeoutExpired:
         os.killpg(proc.pid, signal.SIGKILL)
-        proc.communicate()
-        return TIMED_OUT, f"no answer after {timeout:g} s"
-    return proc.returncode, (said or "").strip()[-500:]
+        try:
+            proc.communicate(timeout=5)
+        except subprocess.TimeoutExpired:  # a grandchild of its own session holds the pipes
+            proc.kill()
+        return None, "", ""
+    return proc.returncode, (out or "").strip(), (err or "").strip()
 
 
 def _intact(path: Path) -> bool:
@@ -166,7 +216,11 @@ _NAMES = ("a product rounded before the subtraction", "a sum in its written orde
 # crtfastmath), and one built for another CPU can kill it; only a library that passes is loaded here
 _TRIAL = r"""
 import ctypes, sys
-lib = ctypes.CDLL(sys.argv[1])
+try:
+    lib = ctypes.CDLL(sys.argv[1])
+except OSError as e:
+    print("slswf-trial:load:" + str(e))
+    sys.exit(0)
 f = lib.slswf_arithmetic
 f.restype, f.argtypes = None, [ctypes.c_double] * 4 + [ctypes.c_void_p]
 x = 1.0 + 2.0 ** -30
@@ -176,14 +230,13 @@ want = (x * x - (1.0 + 2.0 ** -29), (1e16 + 1.0) + -1e16, 1.0)
 bad = [n for n, g, w in zip(sys.argv[2].split("|"), got, want) if g != w]
 if (2.0 ** -1000) * (2.0 ** -60) == 0.0:
     bad.append("numbers below 2^-1022 (loading it flushes them to zero in the whole process)")
-print("; ".join(bad))
+print("slswf-trial:bad:" + "; ".join(bad))
 """
 
 
 def _arithmetic_is_numpys(lib: ctypes.CDLL) -> str | None:
     """None if the compiled code rounds as numpy does (no fused multiply-add, no reassociation, NaN
-    unequal to itself, numbers below 2^-1022 kept), else what differs: a compiler that ignores
-    -ffp-contract=off or does fast math by default (some do) would give other last bits."""
+    unequal to itself, numbers below 2^-1022 kept), else what differs."""
     x = 1.0 + 2.0 ** -30
     got = (ctypes.c_double * 3)()
     lib.slswf_arithmetic(x, 1.0 + 2.0 ** -29, 1e16, float("nan"), got)
@@ -191,15 +244,56 @@ def _arithmetic_is_numpys(lib: ctypes.CDLL) -> str | None:
     bad = [name for name, g, w in zip(_NAMES, got, want) if g != w]
     if (2.0 ** -1000) * (2.0 ** -60) == 0.0:
         bad.append("numbers below 2^-1022")
-    return None if not bad else "the compiled code does not keep " + ", ".join(bad) + "; use another CC"
+    return None if not bad else ", ".join(bad)
 
 
-def _trial(path: Path) -> str | None:
-    """None if the library loads and computes as numpy does in a new process (_TRIAL), else why not."""
-    code, said = _run([sys.executable, "-c", _TRIAL, str(path), "|".join(_NAMES)], COMPILE_TIMEOUT)
-    if code != 0:
-        return f"loading the library killed a trial process ({said[-200:] or f'exit status {code}'}); use another CC"
-    return None if not said else f"the compiled code does not keep {said}; use another CC"
+def _trial(path: Path) -> None:
+    """Load the library in a new, isolated Python (no site, no user environment, no MPI launcher's
+    variables) and check its arithmetic there (_TRIAL); raises Failure."""
+    env = {k: v for k, v in os.environ.items() if not k.startswith(("PMI", "PMIX", "OMPI_", "MPI", "HYDRA", "SLURM"))}
+    code, out, err = _run([sys.executable, "-I", "-S", "-c", _TRIAL, str(path), "|".join(_NAMES)], COMPILE_TIMEOUT, env)
+    line = next((ln for ln in reversed(out.splitlines()) if ln.startswith(TRIAL_MARK)), None)
+    if code is None:
+        raise Failure(f"a trial load of the library gave no answer in {COMPILE_TIMEOUT:g} s")
+    if code < 0:
+        raise Failure(f"loading the library killed a trial process (signal {-code}): it does not run on this CPU; "
+                      f"use another CC", lasting=True)
+    if line is None or code != 0:
+        raise Failure(f"a trial load of the library failed ({(err or out)[-300:] or f'exit status {code}'})")
+    kind, _, said = line[len(TRIAL_MARK):].partition(":")
+    if kind == "load":
+        raise Failure(f"cannot load a library from {path.parent.parent} ({said}); on a folder mounted noexec set "
+                      f"SLSWF_CACHE to another")
+    if said:
+        raise Failure(f"the compiled code does not keep {said}; use another CC", lasting=True)
+
+
+def _find_or_build() -> ctypes.CDLL:
+    """The kernels of this source, compiler and CPU: loaded from the cache where an intact library
+    is, else built (unless that build failed before, lastingly); raises Failure."""
+    source = (folder("fixes") / SOURCE).read_text()
+    cc = compiler()
+    path = library_path(source, compiler_identity(cc))
+    failed = path.with_suffix(".failed")
+    if not (path.exists() and _intact(path)):
+        if failed.exists():
+            raise Failure(f"{failed.read_text().strip()} (an earlier build; delete {failed} to try again)")
+        try:
+            build(source, path, cc)
+        except Failure as e:
+            if e.lasting:
+                _write_marker(failed, str(e))
+            raise
+    try:
+        lib = _load(path)
+    except (OSError, AttributeError) as e:
+        raise Failure(f"cannot load {path}: {e}; on a folder mounted noexec set SLSWF_CACHE to another, else delete "
+                      f"the file to build it again") from None
+    why = _arithmetic_is_numpys(lib)
+    if why is not None:  # a library the trial did not see (put there by hand): this process may compute otherwise now
+        raise Failure(f"{path} does not keep {why}, and loading it may have changed this process's arithmetic: delete it "
+                      f"and start again")
+    return lib
 
 
 def kernels() -> ctypes.CDLL | None:
@@ -209,38 +303,10 @@ def kernels() -> ctypes.CDLL | None:
         return _state["lib"]  # type: ignore[return-value]
     lib = None
     if os.environ.get("SLSWF_NATIVE", "1").strip().lower() not in OFF:
-        source = (folder("fixes") / SOURCE).read_text()
-        cc = compiler()
-        # a build that failed (a compiler that hangs or fails) is not tried again by every process
-        failed = cache_folder() / f"step_kernels-{hashlib.sha256((source + shlex.join(cc)).encode()).hexdigest()[:16]}.failed"
-        path = None
-        if failed.exists():
-            why = f"{failed.read_text().strip()} (an earlier try; delete {failed} to try again)"
-        else:
-            identity = compiler_identity(cc) if shutil.which(cc[0]) else ""
-            if identity is None:
-                why = f"{shlex.join(cc)} gave no answer after {IDENTITY_TIMEOUT:g} s; check CC"
-            else:
-                path = library_path(source, identity)
-                why = None if path.exists() and _intact(path) else build(source, path, cc)
-            if why is not None and shutil.which(cc[0]):  # (no compiler: found at once, and may be installed later)
-                try:
-                    failed.parent.mkdir(parents=True, exist_ok=True)
-                    failed.write_text(why)
-                except OSError:
-                    pass
-        if why is None and path is not None:
-            try:
-                lib = _load(path)
-            except (OSError, AttributeError) as e:
-                lib, why = None, (f"cannot load {path}: {e}; on a folder mounted noexec set SLSWF_CACHE to another, "
-                                  f"else delete the file to build it again")
-        if lib is not None:
-            why = _arithmetic_is_numpys(lib)
-            if why is not None:
-                lib = None
-        if why is not None:
-            warnings.warn(f"slswf's native step kernels are not used ({why}): the per-step loops run in numpy, with the "
+        try:
+            lib = _find_or_build()
+        except Failure as e:
+            warnings.warn(f"slswf's native step kernels are not used ({e}): the per-step loops run in numpy, with the "
                           f"same results, slower at large beds", RuntimeWarning, stacklevel=2)
     _state["lib"] = lib
     return lib
