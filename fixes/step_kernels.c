@@ -41,6 +41,13 @@ void slswf_observe(const double *temperature, int64_t n, double t, double t_fuse
     }
 }
 
+/* One run's power: (cum[j1] - cum[j0]) * g, rounded in numpy's order (_run_sums: the difference
+ * first, then the product). */
+static inline double run_power(const double *cum, int64_t j0, int64_t j1, double g) {
+    const double d = cum[j1] - cum[j0];
+    return d * g;
+}
+
 /* The surface split of a separable beam (SurfaceExposure.split_separable): for the runs of pixel
  * rows i0..i1-1 (row_runs[i]..row_runs[i + 1] - 1 are row i's), each run takes
  * s = (cum[j1] - cum[j0]) * gx[row - i0], written to sums (in the order of the runs, from
@@ -55,9 +62,7 @@ void slswf_laser_runs(const int64_t *row_runs, const int64_t *run_j0, const int6
     for (int64_t i = i0; i < i1; i++) {
         const double g = gx[i - i0];
         for (int64_t k = row_runs[i]; k < row_runs[i + 1]; k++) {
-            double s = cum[run_j1[k]];
-            s -= cum[run_j0[k]];
-            s *= g;
+            const double s = run_power(cum, run_j0[k], run_j1[k], g);
             absorbed[owner[k]] += s;
             sums[m++] = s;
         }
@@ -93,9 +98,7 @@ int64_t slswf_laser_runs_at(const int64_t *row_runs, const int64_t *run_j0, cons
     for (int64_t i = i0; i < i1; i++) {
         const double g = gx[i - i0];
         for (int64_t k = row_runs[i]; k < row_runs[i + 1]; k++) {
-            double s = cum[run_j1[k]];
-            s -= cum[run_j0[k]];
-            s *= g;
+            const double s = run_power(cum, run_j0[k], run_j1[k], g);
             const int64_t o = owner[k];
             if (!mark[o]) {
                 mark[o] = 1;

@@ -43,11 +43,33 @@ def kernels_on(monkeypatch):
 
 
 @pytest.fixture
-def kernels_off(monkeypatch):
-    monkeypatch.setenv("SLSWF_NATIVE", "0")
+def fresh(monkeypatch, tmp_path):
+    """A cache of this test's own, the kernels switched on (the default), and none loaded yet in
+    this process (as in a new one); forgotten again after the test."""
+    monkeypatch.setenv("SLSWF_CACHE", str(tmp_path / "cache"))
+    monkeypatch.delenv("SLSWF_NATIVE", raising=False)
     native.reset()
-    yield
+    yield tmp_path / "cache"
     native.reset()
+
+
+def quiet_kernels():
+    """native.kernels(), failing the test on any warning."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        return native.kernels()
+
+
+def library_path() -> Path:
+    """Where the library of this source and the current CC lies."""
+    source = (Path(native.__file__).resolve().parents[2] / "fixes" / native.SOURCE).read_text()
+    return native.library_path(source, native.compiler_identity(native.compiler()))
+
+
+def _script(path: Path, body: str) -> str:
+    path.write_text("#!/bin/sh\n" + body)
+    path.chmod(0o755)
+    return str(path)
 
 
 @needs_cc
@@ -55,8 +77,7 @@ def test_the_kernels_are_built_once_and_kept(kernels_on):
     """The first use builds the library into the cache, named by its source and compiler; a new
     process (here: the cache of loaded kernels forgotten) loads that file instead of building again."""
     assert kernels_on is not None
-    source = (Path(native.__file__).resolve().parents[2] / "fixes" / native.SOURCE).read_text()
-    path = native.library_path(source, native.compiler_identity(native.compiler()))
+    path = library_path()
     assert path.exists() and path.parent == native.cache_folder() and path.with_suffix(".sha256").exists()
     before = path.stat().st_mtime_ns
     native.reset()
@@ -65,80 +86,54 @@ def test_the_kernels_are_built_once_and_kept(kernels_on):
 
 @needs_cc
 @pytest.mark.parametrize("damage", ["garbage", "truncated"])
-def test_a_damaged_library_is_built_again(kernels_on, monkeypatch, tmp_path, damage):
+def test_a_damaged_library_is_built_again(kernels_on, fresh, damage):
     """A file in the library's place that is not the one built (a disk that filled up, a copy cut
-    short: loading a truncated library can kill the process) is built again, without a warning."""
-    monkeypatch.setenv("SLSWF_CACHE", str(tmp_path))  # a fresh folder: dlopen must not hand back the fixture's library
-    source = (Path(native.__file__).resolve().parents[2] / "fixes" / native.SOURCE).read_text()
-    path = native.library_path(source, native.compiler_identity(native.compiler()))
+    short: loading a truncated library can kill the process) is built again, without a warning.
+    (A fresh cache: dlopen must not hand back the fixture's library.)"""
+    path = library_path()
     path.parent.mkdir(parents=True, exist_ok=True)
     good = Path(kernels_on._name).read_bytes()
     path.write_bytes(b"not a shared library" if damage == "garbage" else good[: len(good) // 3])
     path.with_suffix(".sha256").write_text(hashlib.sha256(good).hexdigest())
-    native.reset()
-    with warnings.catch_warnings():
-        warnings.simplefilter("error")
-        assert native.kernels() is not None
+    assert quiet_kernels() is not None
     assert path.read_bytes()[:4] == b"\x7fELF" and len(path.read_bytes()) == len(good)
 
 
 @needs_cc
 @pytest.mark.parametrize("flags", [("-ffast-math",), ("-mfma", "-ffp-contract=fast")])
-def test_a_compiler_that_rounds_otherwise_is_not_used(monkeypatch, tmp_path, flags):
+def test_a_compiler_that_rounds_otherwise_is_not_used(monkeypatch, fresh, flags):
     """Code built with fast math or fused multiply-adds would give other last bits than numpy (and
     a library built with fast math can set the whole process to flush tiny numbers to zero when it
     is loaded): the trial process finds it before this process loads it, says so, and slswf runs
     numpy; this process's arithmetic is untouched."""
     if "-mfma" in flags and "fma" not in Path("/proc/cpuinfo").read_text():
         pytest.skip("this CPU has no fused multiply-add")
-    monkeypatch.setenv("SLSWF_CACHE", str(tmp_path))
-    monkeypatch.delenv("SLSWF_NATIVE", raising=False)
     monkeypatch.setattr(native, "FLAGS", ("-O2", "-std=c99", "-fPIC", "-shared", *flags))
-    native.reset()
-    try:
-        with pytest.warns(RuntimeWarning, match="does not keep .*use another CC"):
-            assert native.kernels() is None
-        assert (2.0 ** -1000) * (2.0 ** -60) != 0.0  # this process still keeps numbers below 2^-1022
-        assert not list(tmp_path.rglob("*.so"))  # never put in place
-    finally:
-        native.reset()
+    with pytest.warns(RuntimeWarning, match="does not keep .*use another CC"):
+        assert native.kernels() is None
+    assert (2.0 ** -1000) * (2.0 ** -60) != 0.0  # this process still keeps numbers below 2^-1022
+    assert not list(fresh.rglob("*.so"))  # never put in place
 
 
 @needs_cc
-def test_a_compiler_named_with_its_options_is_found(monkeypatch, tmp_path):
-    monkeypatch.setenv("SLSWF_CACHE", str(tmp_path))
+def test_a_compiler_named_with_its_options_is_found(monkeypatch, fresh):
     monkeypatch.setenv("CC", f"{shutil.which(native.compiler()[0])} -DSLSWF_UNUSED=1")
-    monkeypatch.delenv("SLSWF_NATIVE", raising=False)
-    native.reset()
-    try:
-        with warnings.catch_warnings():
-            warnings.simplefilter("error")
-            assert native.kernels() is not None
-    finally:
-        native.reset()
+    assert quiet_kernels() is not None
 
 
-def test_without_a_compiler_the_loops_run_in_numpy(monkeypatch, tmp_path):
+def test_without_a_compiler_the_loops_run_in_numpy(monkeypatch, fresh, tmp_path):
     """No compiler and nothing built: one warning that says why and what to do, and the numpy path."""
-    monkeypatch.setenv("SLSWF_CACHE", str(tmp_path))
     monkeypatch.setenv("CC", str(tmp_path / "no-such-cc"))
-    monkeypatch.delenv("SLSWF_NATIVE", raising=False)
-    native.reset()
-    try:
-        with pytest.warns(RuntimeWarning, match="no C compiler .*no-such-cc.*install one.*CC.*in numpy"):
-            assert native.kernels() is None
-        with warnings.catch_warnings():
-            warnings.simplefilter("error")
-            assert native.kernels() is None  # said once per process
-    finally:
-        native.reset()
+    with pytest.warns(RuntimeWarning, match="no C compiler .*no-such-cc.*install one.*CC.*in numpy"):
+        assert native.kernels() is None
+    assert quiet_kernels() is None  # said once per process
     assert not any(tmp_path.rglob("*.so"))
 
 
-def test_slswf_native_0_turns_them_off(kernels_off):
-    with warnings.catch_warnings():
-        warnings.simplefilter("error")
-        assert native.kernels() is None
+@pytest.mark.parametrize("value", ["0", "false", "OFF", "no"])
+def test_slswf_native_off_values(monkeypatch, fresh, value):
+    monkeypatch.setenv("SLSWF_NATIVE", value)
+    assert quiet_kernels() is None
 
 
 def _observe_both(lib, temperature, t, t_fuse, peak, t_peak, t_fused):
@@ -255,124 +250,71 @@ def test_a_case_gives_the_same_files_with_and_without_the_kernels(tmp_path, monk
 
 
 @needs_cc
-def test_a_cache_that_cannot_be_written_falls_back_to_numpy(monkeypatch, tmp_path):
+def test_a_cache_that_cannot_be_written_falls_back_to_numpy(monkeypatch, fresh, tmp_path):
     """A cache folder that cannot be made (here a file stands where it should be; a read-only home
     on a cluster does the same): a warning naming it and what to do, and the numpy path, not a crash."""
     blocker = tmp_path / "not-a-folder"
     blocker.write_text("")
     monkeypatch.setenv("SLSWF_CACHE", str(blocker))
-    monkeypatch.delenv("SLSWF_NATIVE", raising=False)
-    native.reset()
-    try:
-        with pytest.warns(RuntimeWarning, match="cannot write .*not-a-folder.*set SLSWF_CACHE to a writable folder"):
-            assert native.kernels() is None
-    finally:
-        native.reset()
+    with pytest.warns(RuntimeWarning, match="cannot write .*not-a-folder.*set SLSWF_CACHE to a writable folder"):
+        assert native.kernels() is None
 
 
 @pytest.mark.parametrize("hangs_on", ["everything", "the build"])
-def test_a_compiler_that_hangs_is_stopped_and_not_tried_again(monkeypatch, tmp_path, hangs_on):
+def test_a_compiler_that_hangs_is_stopped_and_not_tried_again(monkeypatch, fresh, tmp_path, hangs_on):
     """A compiler that never answers (a wrapper waiting for a licence server), asked its version or
     only when it builds, is stopped after the timeout with everything it started, and the failure
     is kept: the next process (the cache of loaded kernels forgotten) does not wait again, and
     says how to retry."""
-    cc = tmp_path / "slow-cc"
     answer = "" if hangs_on == "everything" else 'case "$1" in --version|-dumpmachine) echo slow-cc 1.0; exit 0;; esac\n'
     nap = f"sleep 30.{os.getpid()}"  # a command line of this test's own (another test run may share the machine)
-    cc.write_text(f"#!/bin/sh\n{answer}{nap} &\n{nap}\n")
-    cc.chmod(0o755)
-    monkeypatch.setenv("SLSWF_CACHE", str(tmp_path / "cache"))
-    monkeypatch.setenv("CC", str(cc))
-    monkeypatch.delenv("SLSWF_NATIVE", raising=False)
+    monkeypatch.setenv("CC", _script(tmp_path / "slow-cc", f"{answer}{nap} &\n{nap}\n"))
     monkeypatch.setattr(native, "COMPILE_TIMEOUT", 1)
     monkeypatch.setattr(native, "IDENTITY_TIMEOUT", 1)
+    t = time.perf_counter()
+    with pytest.warns(RuntimeWarning, match="no answer to --version after 1 s|did not finish a build in 1 s"):
+        assert native.kernels() is None
+    assert time.perf_counter() - t < 10
+    assert subprocess.run(["pgrep", "-f", nap], capture_output=True).returncode != 0  # nothing left running
     native.reset()
-    try:
-        t = time.perf_counter()
-        with pytest.warns(RuntimeWarning, match="no answer to --version after 1 s|did not finish a build in 1 s"):
-            assert native.kernels() is None
-        assert time.perf_counter() - t < 10
-        assert subprocess.run(["pgrep", "-f", nap], capture_output=True).returncode != 0  # nothing left running
-        native.reset()
-        t = time.perf_counter()
-        with pytest.warns(RuntimeWarning, match="an earlier try; tried again 60 minutes after it, or delete .*hung"):
-            assert native.kernels() is None
-        assert time.perf_counter() - t < 0.9
-    finally:
-        native.reset()
-
-
-@pytest.mark.parametrize("value", ["0", "false", "OFF", "no"])
-def test_slswf_native_off_values(monkeypatch, value):
-    monkeypatch.setenv("SLSWF_NATIVE", value)
-    native.reset()
-    try:
-        with warnings.catch_warnings():
-            warnings.simplefilter("error")
-            assert native.kernels() is None
-    finally:
-        native.reset()
-
-
-def _script(path: Path, body: str) -> str:
-    path.write_text("#!/bin/sh\n" + body)
-    path.chmod(0o755)
-    return str(path)
+    t = time.perf_counter()
+    with pytest.warns(RuntimeWarning, match="an earlier try; tried again 60 minutes after it, or delete .*hung"):
+        assert native.kernels() is None
+    assert time.perf_counter() - t < 0.9
 
 
 @needs_cc
-def test_a_compiler_that_refuses_the_source_is_remembered_and_a_good_library_wins(monkeypatch, tmp_path):
+def test_a_compiler_that_refuses_the_source_is_remembered_and_a_good_library_wins(monkeypatch, fresh, tmp_path):
     """A build the compiler refuses is remembered beside the library it would have made (the next
     process does not build again, and says how to retry); a marker never outranks an intact
     library of that key (one rank failed while another built it)."""
     cc = _script(tmp_path / "bad-cc", 'case "$1" in --version|-dumpmachine) echo bad-cc 1.0; exit 0;; esac\necho "no" >&2; exit 1\n')
-    monkeypatch.setenv("SLSWF_CACHE", str(tmp_path / "cache"))
     monkeypatch.setenv("CC", cc)
-    monkeypatch.delenv("SLSWF_NATIVE", raising=False)
+    with pytest.warns(RuntimeWarning, match="bad-cc failed: no; check CC"):
+        assert native.kernels() is None
+    assert len(list((fresh / "native").glob("*.failed"))) == 1
     native.reset()
-    try:
-        with pytest.warns(RuntimeWarning, match="bad-cc failed: no; check CC"):
-            assert native.kernels() is None
-        assert len(list((tmp_path / "cache" / "native").glob("*.failed"))) == 1
-        native.reset()
-        with pytest.warns(RuntimeWarning, match="an earlier build; delete .*failed to try again"):
-            assert native.kernels() is None
-        # a good compiler of the same key: its library in place, a stale marker beside it
-        monkeypatch.setenv("CC", shutil.which("cc") or "gcc")
-        native.reset()
-        lib = native.kernels()
-        assert lib is not None
-        Path(lib._name).with_suffix(".failed").write_text("a failure of another rank")
-        native.reset()
-        with warnings.catch_warnings():
-            warnings.simplefilter("error")
-            assert native.kernels() is not None
-    finally:
-        native.reset()
+    with pytest.warns(RuntimeWarning, match="an earlier build; delete .*failed to try again"):
+        assert native.kernels() is None
+    # a good compiler of the same key: its library in place, a stale marker beside it
+    monkeypatch.setenv("CC", shutil.which("cc") or "gcc")
+    native.reset()
+    lib = native.kernels()
+    assert lib is not None
+    Path(lib._name).with_suffix(".failed").write_text("a failure of another rank")
+    native.reset()
+    assert quiet_kernels() is not None
 
 
-def test_a_cc_that_cannot_be_split_falls_back_to_numpy(monkeypatch):
+def test_a_cc_that_cannot_be_split_falls_back_to_numpy(monkeypatch, fresh):
     monkeypatch.setenv("CC", "gcc 'unbalanced")
-    monkeypatch.delenv("SLSWF_NATIVE", raising=False)
-    native.reset()
-    try:
-        with pytest.warns(RuntimeWarning, match="cannot be split into words .*fix CC"):
-            assert native.kernels() is None
-    finally:
-        native.reset()
+    with pytest.warns(RuntimeWarning, match="cannot be split into words .*fix CC"):
+        assert native.kernels() is None
 
 
 @needs_cc
-def test_the_trial_load_is_not_fooled_by_what_python_prints(monkeypatch, tmp_path):
+def test_the_trial_load_is_not_fooled_by_what_python_prints(monkeypatch, fresh):
     """The trial process is an isolated Python: start-up chatter (here every import's time on
     stderr) is not taken for a failed check."""
-    monkeypatch.setenv("SLSWF_CACHE", str(tmp_path))
     monkeypatch.setenv("PYTHONPROFILEIMPORTTIME", "1")
-    monkeypatch.delenv("SLSWF_NATIVE", raising=False)
-    native.reset()
-    try:
-        with warnings.catch_warnings():
-            warnings.simplefilter("error")
-            assert native.kernels() is not None
-    finally:
-        native.reset()
+    assert quiet_kernels() is not None

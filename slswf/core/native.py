@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import ctypes
 import hashlib
+import inspect
 import os
 import platform
 import shlex
@@ -209,49 +210,42 @@ def _load(path: Path) -> ctypes.CDLL:
     return lib
 
 
-_NAMES = ("a product rounded before the subtraction", "a sum in its written order", "NaN unequal to itself")
-
-# run in a new process on a library just built, before it is put in place: loading a library built
-# with fast math can set the processor to flush tiny numbers to zero for the whole process (GCC's
-# crtfastmath), and one built for another CPU can kill it; only a library that passes is loaded here
-_TRIAL = r"""
-import ctypes, sys
-try:
-    lib = ctypes.CDLL(sys.argv[1])
-except OSError as e:
-    print("slswf-trial:load:" + str(e))
-    sys.exit(0)
-f = lib.slswf_arithmetic
-f.restype, f.argtypes = None, [ctypes.c_double] * 4 + [ctypes.c_void_p]
-x = 1.0 + 2.0 ** -30
-got = (ctypes.c_double * 3)()
-f(x, 1.0 + 2.0 ** -29, 1e16, float("nan"), got)
-want = (x * x - (1.0 + 2.0 ** -29), (1e16 + 1.0) + -1e16, 1.0)
-bad = [n for n, g, w in zip(sys.argv[2].split("|"), got, want) if g != w]
-if (2.0 ** -1000) * (2.0 ** -60) == 0.0:
-    bad.append("numbers below 2^-1022 (loading it flushes them to zero in the whole process)")
-print("slswf-trial:bad:" + "; ".join(bad))
-"""
-
-
-def _arithmetic_is_numpys(lib: ctypes.CDLL) -> str | None:
-    """None if the compiled code rounds as numpy does (no fused multiply-add, no reassociation, NaN
-    unequal to itself, numbers below 2^-1022 kept), else what differs."""
+def _arithmetic_faults(lib) -> list:
+    """What the compiled code does not keep of numpy's arithmetic: a product rounded before a
+    subtraction (no fused multiply-add), a sum in its written order (no reassociation), NaN unequal
+    to itself, numbers below 2^-1022 (loading a library built with fast math can make the whole
+    process flush them to zero); empty if all. It uses ctypes only: the trial process runs this
+    function's own source (_TRIAL)."""
     x = 1.0 + 2.0 ** -30
     got = (ctypes.c_double * 3)()
     lib.slswf_arithmetic(x, 1.0 + 2.0 ** -29, 1e16, float("nan"), got)
     want = (x * x - (1.0 + 2.0 ** -29), (1e16 + 1.0) + -1e16, 1.0)
-    bad = [name for name, g, w in zip(_NAMES, got, want) if g != w]
+    names = ("a product rounded before the subtraction", "a sum in its written order", "NaN unequal to itself")
+    bad = [n for n, g, w in zip(names, got, want) if g != w]
     if (2.0 ** -1000) * (2.0 ** -60) == 0.0:
-        bad.append("numbers below 2^-1022")
-    return None if not bad else ", ".join(bad)
+        bad.append("numbers below 2^-1022 (loading it flushes them to zero in the whole process)")
+    return bad
+
+
+# run in a new process on a library just built, before it is put in place: loading a library built
+# with fast math can set the processor to flush tiny numbers to zero for the whole process (GCC's
+# crtfastmath), and one built for another CPU can kill it; only a library that passes is loaded here
+_TRIAL = "import ctypes, sys\n" + inspect.getsource(_arithmetic_faults) + f"""
+try:
+    lib = ctypes.CDLL(sys.argv[1])
+except OSError as e:
+    print("{TRIAL_MARK}load:" + str(e))
+    sys.exit(0)
+lib.slswf_arithmetic.restype, lib.slswf_arithmetic.argtypes = None, [ctypes.c_double] * 4 + [ctypes.c_void_p]
+print("{TRIAL_MARK}bad:" + "; ".join(_arithmetic_faults(lib)))
+"""
 
 
 def _trial(path: Path) -> None:
     """Load the library in a new, isolated Python (no site, no user environment, no MPI launcher's
     variables) and check its arithmetic there (_TRIAL); raises Failure."""
     env = {k: v for k, v in os.environ.items() if not k.startswith(("PMI", "PMIX", "OMPI_", "MPI", "HYDRA", "SLURM"))}
-    code, out, err = _run([sys.executable, "-I", "-S", "-c", _TRIAL, str(path), "|".join(_NAMES)], COMPILE_TIMEOUT, env)
+    code, out, err = _run([sys.executable, "-I", "-S", "-c", _TRIAL, str(path)], COMPILE_TIMEOUT, env)
     line = next((ln for ln in reversed(out.splitlines()) if ln.startswith(TRIAL_MARK)), None)
     if code is None:
         raise Failure(f"a trial load of the library gave no answer in {COMPILE_TIMEOUT:g} s")
@@ -289,10 +283,10 @@ def _find_or_build() -> ctypes.CDLL:
     except (OSError, AttributeError) as e:
         raise Failure(f"cannot load {path}: {e}; on a folder mounted noexec set SLSWF_CACHE to another, else delete "
                       f"the file to build it again") from None
-    why = _arithmetic_is_numpys(lib)
-    if why is not None:  # a library the trial did not see (put there by hand): this process may compute otherwise now
-        raise Failure(f"{path} does not keep {why}, and loading it may have changed this process's arithmetic: delete it "
-                      f"and start again")
+    bad = _arithmetic_faults(lib)
+    if bad:  # a library the trial did not see (put there by hand): this process may compute otherwise now
+        raise Failure(f"{path} does not keep {'; '.join(bad)}, and loading it may have changed this process's arithmetic: "
+                      f"delete it and start again")
     return lib
 
 
@@ -317,9 +311,14 @@ def reset() -> None:
     _state.clear()
 
 
+def fits(a: np.ndarray, dtype: type = np.float64) -> bool:
+    """A kernel can take `a`: contiguous, of `dtype`."""
+    return a.dtype == dtype and a.flags.c_contiguous
+
+
 def address(a: np.ndarray, dtype: type = np.float64) -> int:
     """The data address of a contiguous array of `dtype` that a kernel may read and write."""
-    if a.dtype != dtype or not a.flags.c_contiguous:
+    if not fits(a, dtype):
         raise ValueError(f"the native kernels need contiguous {np.dtype(dtype).name} arrays, not {a.dtype.name} "
                          f"{'contiguous' if a.flags.c_contiguous else 'strided'}")
     return a.ctypes.data

@@ -92,28 +92,25 @@ class SurfaceExposure:
         else:
             run_rows, run_j0, run_j1, who = self._runs_of(rows)
             n = len(rows)
-        if self._lib is not None and sparse:  # a few particles under a narrow beam: no pass over all of them
+        if self._lib is not None:
             gx = np.ascontiguousarray(gx, dtype=np.float64)
-            acc, mark = self._scratch(n)
-            runs = int(run_rows[i1] - run_rows[i0])
-            at, values, sums = np.empty(runs, dtype=np.int64), np.empty(runs), np.empty(runs)
-            m = self._lib.slswf_laser_runs_at(*(native.address(a, np.int64) for a in (run_rows, run_j0, run_j1, who)), i0, i1,
-                                              native.address(gx), native.address(cum), self.a, native.address(acc),
-                                              native.address(mark, np.uint8), native.address(at, np.int64),
-                                              native.address(values), native.address(sums))
-            absorbed = Sparse(at[:m], values[:m])
-            lit = float(sums.sum())
-        elif self._lib is not None:  # one pass over the runs, the products added straight into their owners
-            gx = np.ascontiguousarray(gx, dtype=np.float64)
-            absorbed, sums = np.zeros(n), np.empty(int(run_rows[i1] - run_rows[i0]))
-            self._lib.slswf_laser_runs(*(native.address(a, np.int64) for a in (run_rows, run_j0, run_j1, who)), i0, i1,
-                                       native.address(gx), native.address(cum), self.a, native.address(absorbed), n,
-                                       native.address(sums))
-            lit = float(sums.sum())
+            runs = [native.address(a, np.int64) for a in (run_rows, run_j0, run_j1, who)]
+            sums = np.empty(int(run_rows[i1] - run_rows[i0]))
+            if sparse:  # a few particles under a narrow beam: no pass over all of them
+                acc, mark = self._scratch(n)
+                at, values = np.empty(len(sums), dtype=np.int64), np.empty(len(sums))
+                m = self._lib.slswf_laser_runs_at(*runs, i0, i1, native.address(gx), native.address(cum), self.a,
+                                                  native.address(acc), native.address(mark, np.uint8),
+                                                  native.address(at, np.int64), native.address(values), native.address(sums))
+                absorbed = Sparse(at[:m], values[:m])
+            else:  # one pass over the runs, the products added straight into their owners
+                absorbed = np.zeros(n)
+                self._lib.slswf_laser_runs(*runs, i0, i1, native.address(gx), native.address(cum), self.a,
+                                           native.address(absorbed), n, native.address(sums))
         else:
             sums = _run_sums(run_rows, run_j0, run_j1, i0, i1, gx, cum)
             absorbed = self.a * np.bincount(who[run_rows[i0]:run_rows[i1]], weights=sums, minlength=n)  # float if no run
-            lit = float(sums.sum())
+        lit = float(sums.sum())  # numpy's pairwise sum on every path: the transmitted power to the bit
         total = float(gx.sum()) * float(cum[-1])
         if rows is not None:
             return absorbed, total * rank_share(rows, self.n) - lit, (1.0 - self.a) * lit

@@ -29,7 +29,7 @@ BAD_NONFINITE, BAD_LOW, BAD_HIGH, BAD_CEILING = 1.0, 2.0, 3.0, 4.0
 def _native_ok(*arrays: np.ndarray) -> bool:
     """Arrays a native kernel can work on in place: contiguous float64, all of one length (the
     kernel takes the first's; numpy would raise on a mismatch, C would write past the end)."""
-    return all(a.dtype == np.float64 and a.flags.c_contiguous and len(a) == len(arrays[0]) for a in arrays)
+    return all(native.fits(a) and len(a) == len(arrays[0]) for a in arrays)
 
 
 class Tracker:

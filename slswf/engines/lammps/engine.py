@@ -28,7 +28,7 @@ from ... import __version__
 from ...bed import data_box, write_data
 from ...casefolder import atomic_write
 from ...core.errors import RunError
-from ...core.native import kernels
+from ...core.native import fits, kernels
 from ...deck import DATA_FILES, FULL_DUMP, FULL_DUMP_MODIFY, MELT_RECORD, effect_properties, ledger_terms, melt_record_modify, resume_deck, run_deck
 from ...effects import REGISTRY, Sparse, StepState
 from ...model import Model
@@ -201,8 +201,7 @@ class LammpsEngine:
         """heatflow[q.at] += q.values; ledger[q.at] += q.values dt (either may be None): in C where
         built, a third of numpy's fancy indexing and a tenth of adding a whole array of zeros."""
         at, v = q.at, q.values
-        if self._lib is not None and at.dtype == np.int64 and v.dtype == np.float64 and at.flags.c_contiguous \
-                and v.flags.c_contiguous and len(at) == len(v):
+        if self._lib is not None and fits(at, np.int64) and fits(v) and len(at) == len(v):
             self._lib.slswf_add_heat_at(None if heatflow is None else heatflow.ctypes.data,
                                         None if ledger is None else ledger.ctypes.data, at.ctypes.data, v.ctypes.data,
                                         len(at), self.ts.dt)
