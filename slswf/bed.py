@@ -26,7 +26,7 @@ from .scene import Scene
 
 BED_FILES = ("bed.data", "bed.json", "in.bed.lammps", "log.bed.lammps")  # a bed folder's files, copied into its cases
 BED_ALGORITHM = 3  # bump when the pouring recipe changes: invalidates cached beds
-DEPOSITION_ALGORITHM = 4  # bump when the deposition or its settle changes: invalidates cached deposited beds only
+DEPOSITION_ALGORITHM = 5  # bump when the deposition or its settle changes: invalidates cached deposited beds only
 
 
 @dataclass

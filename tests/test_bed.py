@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from slswf import bed as bed_mod
-from slswf.engines.lammps.pour import build
+from slswf.engines.lammps.pour import SETTLE_DAMPING, build
 
 from .conftest import make_scene, small_bed_fields
 
@@ -181,13 +181,120 @@ def test_deposited_bed_settles_in_lammps_like_a_poured_one(poured):
     assert set(d.info["generation_wall_s"]) == {"placement", "settle", "total"}
     assert d.info["deposition"] == {"redropped_overlapping": 0, "redropped_unfinished": 0} and "deposition" not in p.info  # bed.json
     assert d.info["settle_time_s"] < p.info["settle_time_s"]  # it starts at rest: less to settle
-    # first under a drag, then at least 10 contact times without it, at rest by the pour's criterion
-    t_c = d.info["pour"]["contact_time"]
-    assert d.info["pour"]["drag"] > 0 and "drag" not in p.info["pour"] and "drag_removed_at_s" not in p.info
-    assert 0 < d.info["drag_removed_at_s"] <= d.info["settle_time_s"] - 10 * t_c * (1 - 1e-9)
-    assert 0 < d.info["fastest_at_end_m_s"] and 0 < p.info["fastest_at_end_m_s"]  # recorded in bed.json
-    log = (d.folder / "log.bed.lammps").read_text()
-    assert "fix             drag all viscous" in (d.folder / "in.bed.lammps").read_text() and "unfix drag" in log
+    # under Cundall's damping of the net force (defined after gravity), and at rest by the pour's criterion
+    assert d.info["pour"]["damping"] == SETTLE_DAMPING and "damping" not in p.info["pour"] and "asleep_at_s" not in p.info
+    assert d.info["asleep_at_s"] is None or 0 < d.info["asleep_at_s"] < d.info["settle_time_s"]
+    assert 0 < d.info["fastest_at_end_m_s"] < d.info["v_rest_m_s"] and 0 < p.info["fastest_at_end_m_s"]  # recorded in bed.json
+    deck = (d.folder / "in.bed.lammps").read_text()
+    assert deck.index("fix             gravity live") < deck.index("fix             settle_damping live damping/cundall 0.7 0.7")
+    assert "damping/cundall" not in (p.folder / "in.bed.lammps").read_text()
+
+
+def test_awake_spheres_are_the_movers_and_their_neighbours_within_reach():
+    from slswf.engines.lammps.pour import AWAKE_REACH, awake_ids
+
+    r = 50e-6
+    gap = AWAKE_REACH * r
+    # 0 moves; 1 touches it, 2 is just within reach of its surface, 3 just beyond; 4 touches 3
+    xyz = np.array([[0.0, 0.0, r], [2 * r, 0.0, r], [0.0, 2 * r + 0.999 * gap, r],
+                    [-(2 * r + 1.001 * gap), 0.0, r], [-(4 * r + 1.001 * gap), 0.0, r]])
+    ids = np.array([11, 12, 13, 14, 15])
+    moving = np.array([True, False, False, False, False])
+    assert awake_ids(xyz, np.full(5, r), ids, moving).tolist() == [11, 12, 13]
+    assert awake_ids(xyz, np.full(5, r), ids, np.zeros(5, bool)).tolist() == []
+    moving[4] = True  # a second mover wakes its own neighbours, each ID once
+    assert awake_ids(xyz, np.full(5, r), ids, moving).tolist() == [11, 12, 13, 14, 15]
+    # polydisperse: reach is AWAKE_REACH mean radii from the surfaces; a big sphere (4 r) whose
+    # centre is far beyond 2 mean radii + reach is awake by its surface, a small one (r / 2) just
+    # beyond reach is not
+    radius = np.array([r, 4 * r, r / 2, r, r, r])
+    reach = AWAKE_REACH * radius.mean()
+    xyz = np.array([[0.0, 0.0, 10 * r], [0.0, -(5 * r + 0.99 * reach), 10 * r], [0.0, 1.5 * r + 1.01 * reach, 10 * r],
+                    [40 * r, 0, r], [50 * r, 0, r], [60 * r, 0, r]])
+    moving = np.array([True, False, False, False, False, False])
+    assert awake_ids(xyz, radius, np.arange(1, 7), moving).tolist() == [1, 2]
+
+
+SLEEPY = dict(bed=small_bed_fields(thickness=0.4e-3, length=1.2e-3, width=1.2e-3, packing="deposited"),
+              laser={"path": [[0.1e-3, 0.3e-3], [0.5e-3, 0.3e-3]]})
+
+
+def _record_sleep(monkeypatch) -> dict:
+    """Patches the settle to record, when the spheres fall asleep: the centres, the movers, the awake
+    IDs, and then (after a `run 0`, which builds the neighbour list as the next run would, and
+    changes nothing: no step is taken) the granular pairs and how many atoms group live holds."""
+    from slswf.engines.lammps import pour as pour_mod
+
+    seen: dict = {}
+    awake_ids, fall_asleep = pour_mod.awake_ids, pour_mod.fall_asleep
+
+    def recording_ids(xyz, radius, ids, moving):
+        seen["moving_ids"] = ids[moving].copy()
+        return awake_ids(xyz, radius, ids, moving)
+
+    def recording(lmp, awake):
+        n = lmp.extract_setting("nlocal")
+        ids = lmp.numpy.extract_atom("id")[:n].copy()
+        seen["x"] = lmp.numpy.extract_atom("x")[:n][np.argsort(ids)].copy()
+        seen["awake"] = awake.copy()
+        count = fall_asleep(lmp, awake)
+        lmp.commands_string("run 0 post no\nvariable n_live equal count(live)")
+        seen["live"] = int(lmp.extract_variable("n_live"))
+        ids = lmp.numpy.extract_atom("id")[:n].copy()  # (the set-up sorts the atoms)
+        pairs = lmp.numpy.get_neighlist(lmp.find_pair_neighlist("granular"))
+        seen["pairs"] = [(int(ids[i]), int(ids[j])) for i, js in pairs for j in js if j < n]
+        return count
+
+    monkeypatch.setattr(pour_mod, "awake_ids", recording_ids)
+    monkeypatch.setattr(pour_mod, "fall_asleep", recording)
+    return seen
+
+
+def test_sleeping_spheres_keep_their_place_and_the_bed_is_the_fully_settled_one(tmp_path, monkeypatch):
+    """Once 2 % or fewer move, the spheres at rest fall asleep: they stay where they were to the last
+    bit, pairs of them leave the neighbour list, and the bed differs from one settled without
+    sleep (every sphere integrated to the end) by less than 1e-3 of a radius (1.2e-4 measured)."""
+    from slswf.engines.lammps import pour as pour_mod
+
+    s = make_scene(**SLEEPY)
+    seen = _record_sleep(monkeypatch)
+    slept = build(s, cache=tmp_path / "slept")
+    assert slept.info["settled"] and 0 < slept.info["asleep_at_s"] < slept.info["settle_time_s"]
+    t_c = slept.info["pour"]["contact_time"]
+    assert slept.info["settle_time_s"] >= slept.info["asleep_at_s"] + pour_mod.AWAKE_CONTACT_TIMES * t_c * (1 - 1e-9)
+    assert slept.info["awake_particles"] == seen["live"] == len(seen["awake"]) < 0.1 * slept.n
+    asleep = np.setdiff1d(np.arange(slept.n), seen["awake"] - 1)
+    np.testing.assert_array_equal(slept.xyz[asleep], seen["x"][asleep])
+    assert np.any(slept.xyz[seen["awake"] - 1] != seen["x"][seen["awake"] - 1])  # the awake ones settled on
+    awake = set(seen["awake"].tolist())
+    assert seen["pairs"] and all(i in awake or j in awake for i, j in seen["pairs"])  # no pair of sleepers
+
+    monkeypatch.setattr(pour_mod, "ASLEEP_SHARE", 0.0)  # none falls asleep before all are at rest: no sleep
+    full = build(s, cache=tmp_path / "full")
+    assert full.info["settled"] and full.info["asleep_at_s"] is None and full.info["awake_particles"] == full.n
+    shift = np.linalg.norm(slept.xyz - full.xyz, axis=1) / slept.radius
+    assert 0 < shift.max() < 1e-3
+    assert slept.info["stats"]["mean_coordination"] == pytest.approx(full.info["stats"]["mean_coordination"], abs=0.02)
+
+
+def test_awake_spheres_settle_on_sleeping_ones_for_as_long_as_they_move(tmp_path, monkeypatch):
+    """Asleep early (30 % still moving), the awake spheres settle on the sleepers for many checks:
+    every sphere touching a mover is awake, the sleepers never move, and the settle ends with every
+    sphere at rest."""
+    from slswf.engines.lammps import pour as pour_mod
+
+    monkeypatch.setattr(pour_mod, "ASLEEP_SHARE", 0.3)
+    seen = _record_sleep(monkeypatch)
+    b = build(make_scene(**SLEEPY), cache=tmp_path / "early")
+    assert b.info["settled"] and b.info["fastest_at_end_m_s"] < b.info["v_rest_m_s"]
+    t_c = b.info["pour"]["contact_time"]
+    assert b.info["settle_time_s"] - b.info["asleep_at_s"] > 3 * pour_mod.SETTLE_CHECK_CONTACT_TIMES * t_c  # several checks asleep
+    x0, movers = seen["x"], seen["moving_ids"] - 1
+    gap = np.linalg.norm(x0[:, None, :] - x0[None, movers, :], axis=2) - b.radius[:, None] - b.radius[None, movers]
+    touching = np.flatnonzero((gap <= 0).any(axis=1))
+    assert len(movers) > 10 and set(touching + 1) <= set(seen["awake"].tolist())
+    asleep = np.setdiff1d(np.arange(b.n), seen["awake"] - 1)
+    np.testing.assert_array_equal(b.xyz[asleep], x0[asleep])
 
 
 def test_an_overlap_left_by_the_deposition_is_found():
@@ -259,29 +366,11 @@ def test_deposition_brings_every_sphere_to_rest():
     assert unheld(xyz, radii, s.bed.length, s.bed.width) == []  # (the 2 left mid-roll before were not held)
 
 
-# a uniform 10-100 um bed: mean radius 5.5 x the smallest (80 particles). The settle's drag of
-# m(mean radius) / (3 t_c) made fix viscous's explicit step on the smallest sphere gamma dt / m = 2.2,
-# unstable above 2: the settle lost atoms in its first chunk
+# a uniform 10-100 um bed: mean radius 5.5 x the smallest (80 particles); the viscous drag of slswf
+# 0.2.1's settle, one gamma for every sphere, was unstable on the smallest until capped
 WIDE = dict(bed=small_bed_fields(length=1.0e-3, width=0.6e-3, thickness=0.3e-3, radius_distribution="uniform",
                                  radius_min=10e-6, radius_max=100e-6, particle_radius=55e-6),
             laser={"path": [[0.5e-3, 0.3e-3], [0.2e-3, 0.3e-3]]})
-
-
-def test_the_deposited_settles_drag_is_stable_on_the_smallest_sphere():
-    from slswf.engines.lammps.pour import DEPOSITED_DAMPING, DRAG_STEP_LIMIT, drag, pour_parameters
-
-    def terms(fields):
-        s = make_scene(**fields)
-        r = bed_mod.sample_radii(s, np.random.default_rng(s.seed))
-        p = pour_parameters(s, r)
-        m_min, m_mean = (s.material.density * 4 / 3 * np.pi * x ** 3 for x in (r.min(), r.mean()))
-        return drag(s, r, p["contact_time"], p["timestep"]), m_mean / (DEPOSITED_DAMPING * p["contact_time"]), m_min / p["timestep"]
-
-    gamma, uncapped, per_dt = terms(WIDE)
-    assert uncapped / per_dt > 2  # the drag as it was: unstable on the smallest sphere
-    assert gamma == pytest.approx(DRAG_STEP_LIMIT * per_dt, rel=1e-12) and DRAG_STEP_LIMIT <= 1  # capped, stable, no sign flip
-    gamma, uncapped, per_dt = terms({"bed": small_bed_fields(), "laser": WIDE["laser"]})
-    assert gamma == uncapped and uncapped / per_dt < 0.02  # monodisperse: the drag as it was (the same beds)
 
 
 @pytest.mark.slow
@@ -289,7 +378,7 @@ def test_a_deposited_bed_ten_to_one_settles():
     s = make_scene(**WIDE)
     r = bed_mod.sample_radii(s, np.random.default_rng(s.seed))
     assert r.mean() / r.min() > 5.3  # where the uncapped drag was unstable
-    b = build(s)  # lost atoms before the cap
+    b = build(s)  # Cundall's damping is a share of each sphere's own force: no size sets a limit
     assert b.info["settled"] and b.n == len(r)
     pairs, delta = b.contacts()
     assert delta.max() < 0.05 * b.radius.min()

@@ -74,8 +74,11 @@ def test_reference_engine_matches_lammps_to_round_off(tmp_path):
     assert ta["melt_particles"].tolist() == tb["melt_particles"].tolist()
     assert b["peak_temperature_K"] == pytest.approx(a["peak_temperature_K"], rel=1e-10)
     assert b["fused"] == a["fused"]
-    np.testing.assert_allclose(pb["peak_temperature_K"], pa["peak_temperature_K"], rtol=1e-10)
-    np.testing.assert_allclose(pb["final_temperature_K"], pa["final_temperature_K"], rtol=1e-10)
+    # particles.csv holds 10 significant digits (csv_text's %.10g): two values equal to round-off
+    # can be written one unit of the last digit apart (661.9915822 and ...821 on the bed settled
+    # since slswf 0.3), up to 1e-9 relative
+    np.testing.assert_allclose(pb["peak_temperature_K"], pa["peak_temperature_K"], rtol=1e-9)
+    np.testing.assert_allclose(pb["final_temperature_K"], pa["final_temperature_K"], rtol=1e-9)
     for k in ("laser_absorbed_J", "convection_J", "radiation_J", "plate_J", "stored_J"):
         assert b["energy"][k] == pytest.approx(a["energy"][k], rel=1e-8, abs=1e-15)
 
@@ -189,7 +192,7 @@ def test_frozen_bed_contact_kernel_gives_the_answers_of_pair_granular(tmp_path, 
     assert a["peak_temperature_K"] == pytest.approx(b["peak_temperature_K"], rel=1e-10)
     assert a["fused"]["particles"] == b["fused"]["particles"]
     pa, pb = pd.read_csv(tmp_path / "slswf" / "particles.csv"), pd.read_csv(tmp_path / "pair" / "particles.csv")
-    for col in ("peak_temperature_K", "final_temperature_K"):
-        np.testing.assert_allclose(pa[col], pb[col], rtol=1e-10)
+    for col in ("peak_temperature_K", "final_temperature_K"):  # (10 significant digits in the file)
+        np.testing.assert_allclose(pa[col], pb[col], rtol=1e-9)
     for k in ("laser_absorbed_J", "convection_J", "radiation_J", "plate_J", "stored_J"):
         assert a["energy"][k] == pytest.approx(b["energy"][k], rel=1e-9, abs=1e-15)

@@ -202,7 +202,9 @@ def test_beam_switching_is_exact_for_steps_that_do_not_divide_the_scan(tmp_path,
     1e-3 where the beam stays over the bed."""
     from slswf.engines.lammps.pour import build
 
-    base = dict(bed={"length": 1.0e-3, "width": 1.0e-3, "thickness": 0.4e-3},
+    # five diameters thick: no line of sight to the plate under this path (on a bed of four, the bed
+    # settled since slswf 0.3 lets 0.19 % of the beam through a gap to the plate)
+    base = dict(bed={"length": 1.0e-3, "width": 1.0e-3, "thickness": 0.5e-3},
                 laser={"path": [[0.45e-3, 0.5e-3], [0.553e-3, 0.5e-3]], "radius": 120e-6, "speed": 0.1}, effects=effects("laser"))
     bed = build(make_scene(**base))
     for dt in (0.7e-4, 1.99e-4, 2.4e-4):  # scan 1.03 ms: 14.7, 5.2, 4.3 steps

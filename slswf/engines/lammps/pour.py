@@ -4,9 +4,9 @@ damped Hooke contacts (seed paper eq. 2-3, 8), Coulomb, rolling and twisting fri
 stops spin about a contact normal, which otherwise kept a few spheres moving long after the rest)
 until every particle is slower than 0.1 % of sqrt(g r). `"deposited"`: particles are first dropped and rolled one by one into a stable
 random packing (slswf/core/deposition.py), and the same LAMMPS contacts settle it under gravity
-until at rest, from a few contact times on: first under a drag (DEPOSITED_DAMPING), then without
-it to the same rest criterion. The stiffness is numerical: static overlaps ~0.2 % of
-r at the bottom of the bed."""
+and Cundall's damping (SETTLE_DAMPING) to the same rest criterion, from a few contact times on;
+once at most 2 % of the spheres move, those at rest fall asleep and the movers settle on them
+(ASLEEP_SHARE). The stiffness is numerical: static overlaps ~0.2 % of r at the bottom of the bed."""
 from __future__ import annotations
 
 import math
@@ -16,6 +16,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 from ... import bed as bed_mod
 from ...core.constants import GRAVITY
@@ -29,18 +30,24 @@ POUR_RESTITUTION = 0.3  # [A] numerical pour damping; the bed is frozen before h
 POUR_FRICTION = 0.5  # [A] PA12 powder inter-particle friction, typical 0.3-0.6
 POUR_OVERLAP = 2e-3  # [A] target static overlap / r_min at the bottom of the bed
 POUR_ROLLING_FRICTION = 0.1  # [A] rolling resistance: without it spheres roll on the plate for ever
-# [A] a deposited packing settles first under a drag -v m/(DEPOSITED_DAMPING t_c) on every sphere
-# (m of the mean radius): it takes up the compression wave and the roll-outs that otherwise took
-# the settle ~150 contact times; a drag has no force at rest (a packing at rest stays as it is)
-DEPOSITED_DAMPING = 3.0
-# [A] ... but at most gamma = DRAG_STEP_LIMIT m_min / dt: fix viscous's explicit step on the smallest
-# sphere is unstable above gamma dt / m = 2 (a uniform 10-100 um bed, mean radius 5.5 r_min, was at 2.2
-# and lost atoms); at most 0.5 the smallest sphere's velocity decays without changing sign, and
-# monodisperse beds and ratios of mean to smallest radius up to 37.5^(1/3) = 3.347 stay as they were
-# (gamma dt / m_min = (r_mean / r_min)^3 / 75 at dt = t_c / 25; min() returns the drag's own term)
-DRAG_STEP_LIMIT = 0.5
-DRAG_OFF_QUANTILE = 0.99  # the drag goes once this share of the spheres is at rest
-CONFIRM_CONTACT_TIMES = 10  # after the drag is removed, the settle runs at least this long without it
+# [A] a deposited packing settles under Cundall's local damping (fix damping/cundall, Cundall 1987,
+# PFC's default 0.7): each force and torque component is cut by this share while it speeds a sphere up
+# and raised by it while it slows one down. It damps every mode alike, whatever the sphere's size or
+# frequency (the rocking of a sphere on its rolling springs, which no contact damps, went on for tens
+# of ms under a viscous drag), has no force at rest or in steady motion, and is defined after gravity:
+# it damps the net force, so that a sphere at rest under it is in force balance
+SETTLE_DAMPING = 0.7
+# [A] once no more than this share of the spheres is faster than the rest speed, the spheres at rest
+# fall asleep (Box2D's and Bullet's sleeping bodies): they leave group live, keep their place and are
+# no longer integrated, and pairs of them are no longer computed, while the movers and the spheres
+# within AWAKE_REACH mean radii of touching one settle on them. The last movers of a large bed (a
+# sphere wedged in a gap sliding through it, a cluster on a slope of the top) took tens of ms while
+# the rest lay still: 152 s of a 26 586-sphere settle against 15 s to the bulk at rest
+ASLEEP_SHARE = 0.02
+AWAKE_REACH = 1.0
+AWAKE_CONTACT_TIMES = 10  # the awake spheres settle at least this long (as the drag's removal did before 0.3)
+SETTLE_CHECK_CONTACT_TIMES = 2.5  # the settle checks for rest (and for sleep) this often
+GROUP_IDS_PER_COMMAND = 1000  # atom IDs per `group live id` command
 
 
 def build(scene: Scene, progress: bool = False, cache: Path | None = None) -> bed_mod.BedData:
@@ -98,18 +105,42 @@ def pour_deck(scene: Scene, pour: dict[str, float]) -> str:
         kr=fmt(pour["kr"]), rolling_friction=fmt(pour["rolling_friction"]), length=fmt(scene.bed.length),
         width=fmt(scene.bed.width), timestep=fmt(pour["timestep"]),
     )
-    if "drag" in pour:  # removed by the settle loop once the packing is at rest under it
-        deck += ("\n# a deposited packing settles under a drag first (slswf/engines/lammps/pour.py), then without it\n"
-                 f"fix             drag all viscous {fmt(pour['drag'])}\n")
+    if "damping" in pour:  # a deposited packing: after gravity, so that the net force is damped
+        deck += ("\n# a deposited packing settles under Cundall's damping of the net force (slswf/engines/lammps/pour.py)\n"
+                 f"fix             settle_damping live damping/cundall {fmt(pour['damping'])} {fmt(pour['damping'])}\n")
     return deck
 
 
-def drag(scene: Scene, radii: np.ndarray, contact_time: float, timestep: float) -> float:
-    """The settle's drag coefficient (kg/s) for a deposited packing: m(mean radius) / (DEPOSITED_DAMPING
-    t_c), at most DRAG_STEP_LIMIT m(smallest radius) / dt, where the step on the smallest sphere is stable."""
-    rho = scene.material.density
-    return min(_sphere_mass(rho, float(radii.mean())) / (DEPOSITED_DAMPING * contact_time),
-               DRAG_STEP_LIMIT * _sphere_mass(rho, float(radii.min())) / timestep)
+def awake_ids(xyz: np.ndarray, radius: np.ndarray, ids: np.ndarray, moving: np.ndarray) -> np.ndarray:
+    """Atom IDs of the spheres that stay awake: those `moving` and those within AWAKE_REACH mean
+    radii of touching one (the spheres they may push or settle on), sorted."""
+    movers = np.flatnonzero(moving)
+    if not len(movers):
+        return np.zeros(0, dtype=np.int64)
+    reach = AWAKE_REACH * float(radius.mean())
+    keep = [movers]
+    widest = radius[movers] + float(radius.max()) + reach  # the farthest centre a neighbour within reach can have
+    for j, near in zip(movers, cKDTree(xyz).query_ball_point(xyz[movers], widest)):
+        c = np.asarray(near, dtype=np.int64)
+        gap = np.linalg.norm(xyz[c] - xyz[j], axis=1) - radius[c] - radius[j]
+        keep.append(c[gap <= reach])
+    return np.unique(ids[np.concatenate(keep)].astype(np.int64))
+
+
+def fall_asleep(lmp, awake: np.ndarray) -> int:
+    """Every sphere but `awake` (atom IDs) falls asleep: it leaves group live, which every fix of the
+    deck acts on, is stopped, and pairs of sleeping spheres leave the neighbour list (no forces
+    between them are computed). Returns how many stay awake."""
+    lmp.command("group           live clear")
+    for k in range(0, len(awake), GROUP_IDS_PER_COMMAND):
+        lmp.command("group           live id " + " ".join(str(int(i)) for i in awake[k:k + GROUP_IDS_PER_COMMAND]))
+    lmp.commands_string("\n".join([
+        "group           asleep subtract all live",
+        "velocity        asleep set 0.0 0.0 0.0 units box",
+        "set             group asleep omega 0.0 0.0 0.0",
+        "neigh_modify    exclude group asleep asleep",
+    ]))
+    return len(awake)
 
 
 def _sphere_mass(density: float, radius: float) -> float:
@@ -128,9 +159,9 @@ def pour(scene: Scene, work: Path, progress: bool) -> dict:
         # already dense and at rest, over a few contact times instead of the fall of a loose lattice
         xyz0 = deposit(radii, scene.bed.length, scene.bed.width, rng, report=placing)
         height = float((xyz0[:, 2] + radii).max() + 4 * radii.max())
-        chunk = max(1, int(round(5 * params["contact_time"] / params["timestep"])))
+        chunk = max(1, int(round(SETTLE_CHECK_CONTACT_TIMES * params["contact_time"] / params["timestep"])))
         t_min = 10 * params["contact_time"]
-        params["drag"] = drag(scene, radii, params["contact_time"], params["timestep"])
+        params["damping"] = SETTLE_DAMPING
     else:
         xyz0, height = initial_positions(scene, radii, rng)
         chunk = max(1, int(round(2e-3 / params["timestep"])))
@@ -144,9 +175,9 @@ def pour(scene: Scene, work: Path, progress: bool) -> dict:
     v_rest = 1e-3 * g_r  # at rest: every particle slower than 0.1 % of sqrt(g r)
     t_max, t = 0.5 + 2 * t_min, 0.0
     settled = False
-    dragged = "drag" in params  # until 99 % are at rest under the drag; then to the rest criterion without it
-    t_drag_off = None
-    set_up = True  # the next run sets up (the first, and the first after the unfix: run.rst)
+    sleeps = "damping" in params  # deposited: the spheres at rest fall asleep once few move
+    t_asleep, awake = None, len(radii)
+    set_up = True  # the next run sets up (the first, and the first after the spheres fall asleep: run.rst)
     with working_directory(work):
         lmp = new_lammps(log="log.bed.lammps")
         try:
@@ -161,19 +192,21 @@ def pour(scene: Scene, work: Path, progress: bool) -> dict:
                 v = lmp.numpy.extract_atom("v")[: lmp.extract_setting("nlocal")]
                 speed = np.sqrt((v * v).sum(axis=1))
                 vmax = float(speed.max())
-                if os.environ.get("SLSWF_DEBUG_POUR"):
-                    print(t, vmax, float(np.percentile(speed, 99)), float(np.sqrt((speed**2).mean())))
+                moving = speed > v_rest
+                if os.environ.get("SLSWF_DEBUG_POUR"):  # time, fastest, share moving, RMS speed, awake
+                    print(t, vmax, float(moving.mean()), float(np.sqrt((speed**2).mean())), awake)
                 bar.set_postfix_str(f"fastest particle {vmax:.2e} m/s, at rest below {v_rest:.2e} m/s")
                 bar.update(chunk * params["timestep"])
-                if dragged and t > t_min and float(np.quantile(speed, DRAG_OFF_QUANTILE)) < v_rest:
-                    # the bulk is at rest: the few still moving (a sphere rolling off an unstable
-                    # spot near the top) do so faster without the drag
-                    lmp.command("unfix drag")
-                    dragged, t_drag_off, set_up = False, t, True
-                    t_min = t + CONFIRM_CONTACT_TIMES * params["contact_time"]
-                elif t > t_min and vmax < v_rest:
+                if t > t_min and vmax < v_rest:
                     settled = True
                     break
+                if sleeps and t_asleep is None and t > t_min and moving.mean() <= ASLEEP_SHARE:
+                    x = lmp.numpy.extract_atom("x")[: len(speed)]
+                    ids = lmp.numpy.extract_atom("id")[: len(speed)]
+                    awake = fall_asleep(lmp, awake_ids(x, lmp.numpy.extract_atom("radius")[: len(speed)], ids, moving))
+                    t_asleep, set_up = t, True
+                    # the awake settle at least this long: one check at rest could be a turning point
+                    t_min = max(t_min, t + AWAKE_CONTACT_TIMES * params["contact_time"])
             bar.close()
             n_now = lmp.get_natoms()
             tag = lmp.numpy.extract_atom("id")[: lmp.extract_setting("nlocal")].copy()
@@ -189,5 +222,5 @@ def pour(scene: Scene, work: Path, progress: bool) -> dict:
                        bed_mod.data_box(scene.bed.length, scene.bed.width, xyz, radius))
     t_end = time.perf_counter()
     return {"pour": params, **({"deposition": placing} if placing else {}), "settled": settled, "settle_time_s": t, "fastest_at_end_m_s": vmax,
-            **({"drag_removed_at_s": t_drag_off} if "drag" in params else {}), "v_rest_m_s": v_rest, "packing": scene.bed.packing,
+            **({"asleep_at_s": t_asleep, "awake_particles": awake} if sleeps else {}), "v_rest_m_s": v_rest, "packing": scene.bed.packing,
             "generation_wall_s": {"placement": t_placed - t_start, "settle": t_end - t_placed, "total": t_end - t_start}}
