@@ -382,3 +382,23 @@ def test_a_deposited_bed_ten_to_one_settles():
     assert b.info["settled"] and b.n == len(r)
     pairs, delta = b.contacts()
     assert delta.max() < 0.05 * b.radius.min()
+
+
+def test_a_bed_is_not_settled_under_mpi(tmp_path, monkeypatch):
+    """Under mpiexec every rank would settle its own atoms and decide alone when they rest: one rank
+    stopped early and a bed of its 92 of 200 spheres was cached (found by an adversarial run). An
+    uncached bed is refused with exit-2 advice, and nothing is written; a cached one is read."""
+    from slswf.core.errors import SceneError
+
+    s = make_scene(bed=small_bed_fields(thickness=0.2e-3), laser={"path": [[0.1e-3, 0.3e-3], [0.5e-3, 0.3e-3]]})
+    monkeypatch.setenv("PMI_SIZE", "2")
+    monkeypatch.setenv("PMI_RANK", "1")
+    with pytest.raises(SceneError, match="rank 1 of 2 under MPI: build it first without mpiexec") as e:
+        build(s, cache=tmp_path / "cache")
+    assert e.value.field == "bed" and not (tmp_path / "cache").exists()
+    monkeypatch.delenv("PMI_SIZE")
+    monkeypatch.delenv("PMI_RANK")
+    b = build(s, cache=tmp_path / "cache")  # one process
+    monkeypatch.setenv("PMI_SIZE", "2")
+    monkeypatch.setenv("PMI_RANK", "1")
+    assert build(s, cache=tmp_path / "cache").folder == b.folder  # cached: read under MPI too

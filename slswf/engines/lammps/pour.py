@@ -21,10 +21,11 @@ from scipy.spatial import cKDTree
 from ... import bed as bed_mod
 from ...core.constants import GRAVITY
 from ...core.deposition import deposit
+from ...core.errors import SceneError
 from ...core.progress import bar as progress_bar
 from ...core.text import fmt, template
 from ...scene import Scene
-from .mpi import new_lammps, working_directory
+from .mpi import mpi_rank, new_lammps, working_directory, world_size
 
 POUR_RESTITUTION = 0.3  # [A] numerical pour damping; the bed is frozen before heating
 POUR_FRICTION = 0.5  # [A] PA12 powder inter-particle friction, typical 0.3-0.6
@@ -56,6 +57,10 @@ def build(scene: Scene, progress: bool = False, cache: Path | None = None) -> be
     have = bed_mod.cached(scene, cache)
     if have is not None:
         return have
+    if world_size() > 1:  # every rank would settle its own atoms and decide alone (a bed of one rank's spheres)
+        raise SceneError("bed", f"a bed is settled in one process, and this one is rank {mpi_rank()} of {world_size()} "
+                                "under MPI: build it first without mpiexec (`slswf check` with the same scene and --set "
+                                "options builds and caches it); cases under mpiexec then read it from the cache")
     work = bed_mod.new_work_folder(cache)
     try:
         info = pour(scene, work, progress)
