@@ -34,9 +34,10 @@ POUR_ROLLING_FRICTION = 0.1  # [A] rolling resistance: without it spheres roll o
 # [A] a deposited packing settles under Cundall's local damping (fix damping/cundall, Cundall 1987,
 # PFC's default 0.7): each force and torque component is cut by this share while it speeds a sphere up
 # and raised by it while it slows one down. It damps every mode alike, whatever the sphere's size or
-# frequency (under a viscous drag a few spheres of the top moved on for tens of ms, most likely rocking
-# on their rolling springs, which no contact damps), has no force at rest or in steady motion, and is defined after gravity:
-# it damps the net force, so that a sphere at rest under it is in force balance
+# frequency (under a viscous drag a few spheres of the top moved on for tens of ms, most likely
+# rocking on their rolling springs, which no contact damps), and has no force at rest or in steady
+# motion. It is defined after gravity: it damps the net force, so that a sphere at rest under it is
+# in force balance
 SETTLE_DAMPING = 0.7
 # [A] once no more than this share of the spheres is faster than the rest speed, the spheres at rest
 # fall asleep (Box2D's and Bullet's sleeping bodies): they leave group live, keep their place and are
