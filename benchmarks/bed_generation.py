@@ -4,7 +4,8 @@ time (placement and settle), simulated settle time, and the packing statistics (
 mean coordination, mean overlap / r, and the radial distribution g(r): each deposited bed's RMS
 difference from the poured bed of the same size, and the curves in out/bed_radial_distribution.csv
 and .png). The beds are the Table 1 bed (3 x 1 x 0.5 mm, r = 50 um)
-scaled in length and width.
+scaled in length and width. The C kernels (the deposition among them) are built first, as they
+are once per machine, so that the first bed's placement does not include their build.
 
     python benchmarks/bed_generation.py [--scales 1,2,4,8] [--poured-scales 1] [--set key.path=value ...]"""
 from __future__ import annotations
@@ -18,6 +19,7 @@ import pandas as pd
 
 from _common import OUT, echo, table
 from slswf import scene
+from slswf.core import native
 from slswf.core.figures import save, subplots
 from slswf.core.packing import difference
 from slswf.engines.lammps.pour import build
@@ -30,6 +32,7 @@ def main(argv=None):
     ap.add_argument("--set", dest="overrides", action="append", default=[])
     a = ap.parse_args(argv)
     OUT.mkdir(exist_ok=True)
+    echo("deposition in " + ("C (fixes/deposition.c)" if native.kernels() is not None else "Python (no C kernels)"))
     rows, curves, bins = [], {}, []
     for packing, scales in (("poured", a.poured_scales), ("deposited", a.scales)):
         for k in [float(x) for x in scales.split(",") if x]:

@@ -26,7 +26,7 @@ from .scene import Scene
 
 BED_FILES = ("bed.data", "bed.json", "in.bed.lammps", "log.bed.lammps")  # a bed folder's files, copied into its cases
 BED_ALGORITHM = 3  # bump when the pouring recipe changes: invalidates cached beds
-DEPOSITION_ALGORITHM = 5  # bump when the deposition or its settle changes: invalidates cached deposited beds only
+DEPOSITION_ALGORITHM = 6  # bump when the deposition or its settle changes: invalidates cached deposited beds only
 
 
 @dataclass
@@ -140,16 +140,18 @@ def data_box(length: float, width: float, xyz: np.ndarray, radius: np.ndarray) -
 
 
 def write_data(path: Path, xyz: np.ndarray, radius: np.ndarray, density: float, box: tuple[float, float, float],
-               style: str = "sphere", types: np.ndarray | None = None, x_range: tuple[float, float] | None = None) -> None:
+               style: str = "sphere", types: np.ndarray | None = None, x_range: tuple[float, float] | None = None,
+               ids: np.ndarray | None = None) -> None:
     """A LAMMPS (or LIGGGHTS) data file of the bed in the given atom style (atom type 1, or
-    `types`; the box from x = 0 to box[0], or over `x_range`)."""
+    `types`; the box from x = 0 to box[0], or over `x_range`; atom IDs 1..N, or `ids`)."""
     note, atoms, extra, molecule = _DATA_STYLES[style]
     kinds = np.ones(len(radius), dtype=int) if types is None else np.asarray(types, dtype=int)
+    tags = np.arange(1, len(radius) + 1) if ids is None else np.asarray(ids, dtype=np.int64)
     x0, x1 = x_range or (0.0, box[0])
     lines = [f"slswf bed ({note})", "", f"{len(radius)} atoms", f"{int(kinds.max())} atom types", *extra, "",
              f"{fmt(x0)} {fmt(x1)} xlo xhi", f"0.0 {fmt(box[1])} ylo yhi", f"0.0 {fmt(box[2])} zlo zhi", "", atoms, ""]
-    lines += [f"{i + 1} {f'{i + 1} ' if molecule else ''}{t} {2 * r:.17g} {density:.17g} {x:.17g} {y:.17g} {z:.17g}"
-              for i, (r, (x, y, z), t) in enumerate(zip(radius, xyz, kinds))]
+    lines += [f"{i} {f'{i} ' if molecule else ''}{t} {2 * r:.17g} {density:.17g} {x:.17g} {y:.17g} {z:.17g}"
+              for i, r, (x, y, z), t in zip(tags.tolist(), radius, xyz, kinds)]
     atomic_write(path, "\n".join(lines) + "\n")
 
 

@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from slswf import bed as bed_mod
+from slswf.engines.lammps import far_sleepers
 from slswf.engines.lammps.pour import SETTLE_DAMPING, build
 
 from .conftest import make_scene, small_bed_fields
@@ -295,6 +296,91 @@ def test_awake_spheres_settle_on_sleeping_ones_for_as_long_as_they_move(tmp_path
     assert len(movers) > 10 and set(touching + 1) <= set(seen["awake"].tolist())
     asleep = np.setdiff1d(np.arange(b.n), seen["awake"] - 1)
     np.testing.assert_array_equal(b.xyz[asleep], x0[asleep])
+
+
+def test_far_from_awake_never_takes_a_sleeper_within_reach():
+    """The far test bounds the gap from below: a sleeper it calls far is farther than the reach
+    from every awake sphere (brute force, radii 10 to 60 um)."""
+    rng = np.random.default_rng(3)
+    xyz, radius = rng.uniform(0, 1e-3, (600, 3)), rng.uniform(10e-6, 60e-6, 600)
+    awake = rng.random(600) < 0.05
+    far = far_sleepers.far_from_awake(xyz, radius, awake, 100e-6)
+    gap = np.linalg.norm(xyz[:, None] - xyz[None, awake], axis=2) - radius[:, None] - radius[None, awake]
+    assert not far[awake].any() and far.sum() > 100
+    assert (gap[far].min(axis=1) > 100e-6).all()
+    assert far_sleepers.far_from_awake(xyz, radius, np.zeros(600, bool), 1.0).all()  # none awake: none near
+
+
+def test_far_sleepers_taken_out_and_read_back_leave_the_bed_as_settled_with_them(tmp_path, monkeypatch):
+    """The sleepers far from every awake sphere are taken out of LAMMPS and kept aside, and read back
+    when the set is drawn again: on a small bed with the thresholds lowered (any number far, a reach
+    of one radius, the set drawn again at every check, and every second drawing finding ten fewer far,
+    so that ten are read back and taken out again), the sleepers keep their place to the bit, LAMMPS holds the atoms not
+    taken out, and the bed is within 1e-3 r of the one settled with every sleeper in LAMMPS."""
+    from slswf.engines.lammps import pour as pour_mod
+
+    monkeypatch.setattr(pour_mod, "ASLEEP_SHARE", 0.3)  # asleep early: many checks with spheres taken out
+    s = make_scene(**SLEEPY)
+    kept = build(s, cache=tmp_path / "kept")
+    assert kept.info["far_asleep"] == []  # a small bed: nothing taken out at the default FAR_MIN
+
+    monkeypatch.setattr(far_sleepers, "FAR_MIN", 1)
+    monkeypatch.setattr(far_sleepers, "FAR_REACH", 1.0)
+    monkeypatch.setattr(far_sleepers, "REDRAW_AT", 0.0)
+    far_from_awake, calls, in_lammps = far_sleepers.far_from_awake, [], []
+
+    def every_second_fewer(xyz, radius, awake, reach):  # 10 far ones called near at every second drawing
+        calls.append(1)
+        far = far_from_awake(xyz, radius, awake, reach)
+        if len(calls) % 2 == 0:
+            far[np.flatnonzero(far)[:10]] = False
+        return far
+
+    draw = far_sleepers.FarSleepers.draw
+
+    def counting(self, lmp, t, ids, x):  # and the sleepers in LAMMPS (read back or never out) where they fell asleep
+        changed = draw(self, lmp, t, ids, x)
+        in_lammps.append((lmp.get_natoms(), int(self.out.sum())))
+        n = lmp.extract_setting("nlocal")
+        now, there = lmp.numpy.extract_atom("id")[:n], lmp.numpy.extract_atom("x")[:n]
+        sleeping = ~self.awake[now]
+        np.testing.assert_array_equal(there[sleeping], seen["x"][now[sleeping] - 1])
+        return changed
+
+    monkeypatch.setattr(far_sleepers, "far_from_awake", every_second_fewer)
+    monkeypatch.setattr(far_sleepers.FarSleepers, "draw", counting)
+    seen = _record_sleep(monkeypatch)
+    monkeypatch.chdir(tmp_path)  # a cache folder given relative to where slswf runs (LAMMPS runs in the bed's work folder)
+    out = build(s, cache=Path("out"))
+    events = out.info["far_asleep"]
+    assert out.info["settled"] and len(events) >= 4 and out.n == kept.n
+    assert events[0]["taken_out"] > 0.2 * out.n and events[0]["read_back"] == 0
+    assert [e["read_back"] for e in events[1:4]] == [10, 0, 10]  # read back, taken out again, read back
+    assert [e["taken_out"] - events[0]["taken_out"] for e in events[1:4]] == [-10, 0, -10]
+    assert all(n + taken == out.n for n, taken in in_lammps)
+    asleep = np.setdiff1d(np.arange(out.n), seen["awake"] - 1)
+    np.testing.assert_array_equal(out.xyz[asleep], seen["x"][asleep])
+    shift = np.linalg.norm(out.xyz - kept.xyz, axis=1) / out.radius
+    assert shift.max() < 1e-3
+
+
+def test_far_sleepers_are_drawn_again_once_an_awake_sphere_may_be_halfway_to_them(tmp_path, monkeypatch):
+    """The set is drawn again when an awake sphere's travel since the last drawing, plus the fastest
+    speed over one segment, reaches REDRAW_AT of the reach less the skin, and not before."""
+    r, skin = 50e-6, 10e-6
+    xyz = np.array([[0.0, 0.0, 0.0], [1e-3, 0.0, 0.0], [2e-3, 0.0, 0.0]])
+    ids = np.array([1, 2, 3])
+    fs = far_sleepers.FarSleepers(ids, xyz, np.full(3, r), np.array([1]), skin, tmp_path, 1000.0, (3e-3, 1e-3, 1e-3))
+    fs.out[[2, 3]] = True
+    fs.origin[1] = xyz[0]
+    drawn = []
+    monkeypatch.setattr(fs, "draw", lambda lmp, t, ids, x: drawn.append(t) or True)
+    limit = far_sleepers.REDRAW_AT * (far_sleepers.FAR_REACH * r - skin)
+    moved = xyz[:1] + [[0.6 * limit, 0.0, 0.0]]
+    assert not fs.watch(None, 1.0, ids[:1], moved, 0.3 * limit / 1e-5, 1e-5) and drawn == []
+    assert fs.watch(None, 2.0, ids[:1], moved, 0.5 * limit / 1e-5, 1e-5) and drawn == [2.0]
+    fs.out[:] = False  # none out: nothing to watch
+    assert not fs.watch(None, 3.0, ids[:1], moved + 1.0, 0.0, 1e-5) and drawn == [2.0]
 
 
 def test_an_overlap_left_by_the_deposition_is_found():

@@ -15,6 +15,8 @@ import pytest
 
 from slswf import case
 from slswf.core import native
+from slswf.core import deposition
+from slswf.core.deposition import deposit
 from slswf.effects import Sparse, dense
 from slswf.effects.laser import SurfaceExposure
 from slswf.engines import build_bed
@@ -62,8 +64,7 @@ def quiet_kernels():
 
 def library_path() -> Path:
     """Where the library of this source and the current CC lies."""
-    source = (Path(native.__file__).resolve().parents[2] / "fixes" / native.SOURCE).read_text()
-    return native.library_path(source, native.compiler_identity(native.compiler()))
+    return native.library_path(native.sources(), native.compiler_identity(native.compiler()))
 
 
 def _script(path: Path, body: str) -> str:
@@ -230,6 +231,69 @@ def test_a_surface_laws_heat_added_in_c_is_numpys_to_the_bit(kernels_on, monkeyp
 
 def _files(folder: Path) -> dict[str, str]:
     return {f: hashlib.sha256((folder / f).read_bytes()).hexdigest() for f in ("particles.csv", "ledger.csv", "timeseries.csv")}
+
+
+def _deposited(monkeypatch, flag: str, radii: np.ndarray, length: float, width: float, base=None) -> tuple[np.ndarray, dict]:
+    monkeypatch.setenv("SLSWF_NATIVE", flag)
+    native.reset()
+    try:
+        report: dict = {}
+        xyz = deposit(radii, length, width, np.random.default_rng(11), base=base, report=report)
+        assert (native.kernels() is not None) == (flag == "1")
+        return xyz, report
+    finally:
+        native.reset()
+
+
+@needs_cc
+@pytest.mark.parametrize("bed", ["monodisperse", "ten to one", "narrow", "on a layer"])
+def test_the_deposition_in_c_is_pythons_to_the_bit(monkeypatch, bed):
+    """fixes/deposition.c and slswf/core/deposition.py give the same centres to the bit: on one
+    size, on radii 10 to 100 um (the columns hold many small spheres), in a channel two diameters
+    wide (rolls along the side walls), and dropped onto a layer already there (as a recoat is)."""
+    rng = np.random.default_rng(5)
+    length, width, base = 1.0e-3, 0.6e-3, None
+    if bed == "monodisperse":
+        radii = np.full(400, 50e-6)
+    elif bed == "ten to one":
+        radii = rng.uniform(10e-6, 100e-6, 400)
+    elif bed == "narrow":
+        length, width, radii = 1.5e-3, 0.2e-3, np.full(150, 50e-6)
+    else:
+        first = np.full(200, 50e-6)
+        below, _ = _deposited(monkeypatch, "0", first, length, width)
+        below[:, 2] -= 1e-6  # as if settled: overlapping by 1 um (the base's overlaps are its contacts)
+        base, radii = (below, first), rng.uniform(40e-6, 60e-6, 200)
+    xyz_c, report_c = _deposited(monkeypatch, "1", radii, length, width, base)
+    xyz_py, report_py = _deposited(monkeypatch, "0", radii, length, width, base)
+    native.reset()
+    assert xyz_c.shape == (len(radii), 3) and np.isfinite(xyz_c).all()
+    assert np.array_equal(xyz_c, xyz_py), f"{int((xyz_c != xyz_py).any(axis=1).sum())} centres differ"
+    assert report_c == report_py
+    i, j = np.triu_indices(len(radii), 1)
+    assert (np.linalg.norm(xyz_c[i] - xyz_c[j], axis=1) - radii[i] - radii[j]).min() > -1e-6 * radii.min()
+
+
+@needs_cc
+@pytest.mark.parametrize("poly", [False, True])
+def test_spheres_dropped_again_in_c_land_where_they_do_in_python(kernels_on, poly):
+    """A deposition's re-drops (a sphere taken out of its column and dropped at a new point) give the
+    same centres and the same at-rest flags in C as in Python, over rounds of 40 re-drops each."""
+    rng = np.random.default_rng(9)
+    radii = rng.uniform(20e-6, 60e-6, 300) if poly else np.full(300, 50e-6)
+    length, width = 0.8e-3, 0.5e-3
+    deps = [deposition._NativeDeposit(kernels_on, length, width, radii), deposition._Deposit(length, width, radii)]
+    xy = rng.uniform([radii.max()] * 2, [length - radii.max(), width - radii.max()], (300, 2))
+    flags = [d.drop_many(0, radii, xy) for d in deps]
+    for _ in range(3):
+        again = rng.choice(300, 40, replace=False)
+        points = rng.uniform([radii.max()] * 2, [length - radii.max(), width - radii.max()], (40, 2))
+        for d in deps:
+            for i in again:
+                d.remove(int(i))
+        flags += [[d.drop(int(i), float(radii[i]), x, y) for i, (x, y) in zip(again, points.tolist())] for d in deps]
+        np.testing.assert_array_equal(deps[0].centres(), deps[1].centres())
+    assert flags[0::2] == flags[1::2]
 
 
 @needs_cc

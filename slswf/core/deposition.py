@@ -15,63 +15,48 @@ import math
 import numpy as np
 from scipy.spatial import cKDTree
 
+from . import native
+
 EPS = 1e-12  # of the angle along a path: an event must lie beyond the start
 MAX_MOVES = 200  # falls and rolls of one sphere; one that has not come to rest by then is dropped again
 TOL = 1e-9  # of a component of a direction or of a contact force: how far below zero still counts as zero
 
-# The moves work on 3-vectors as tuples of floats: numpy's per-call overhead on arrays of three was
-# most of the time. The arithmetic is numpy's, operation for operation (numpy neither fuses nor
-# reorders elementwise operations), so the packings are bit-identical to those of whole-array code,
-# but for dot products, which numpy hands to BLAS (it may fuse multiplies and adds): those whose
-# values make the positions still go through numpy (_dot), those with an axis vector are exact
-# either way (_axis_dot), and sign tests take the plain sum, or for np.linalg.lstsq a closed form,
-# unless they fall too near their threshold to be sure (_dot_at_least, _pushes).
+# The moves work on 3-vectors as tuples of floats (numpy's per-call overhead on arrays of three was
+# most of the time) and on numpy arrays over a sphere's neighbours, with elementwise operations only:
+# no BLAS dot or matrix product (which may fuse multiplies and adds, differently on each CPU) and no
+# numpy transcendental function (numpy's may be its own SIMD code); sqrt is IEEE, and sin, cos, atan2
+# and acos are the C library's, through Python's math module. fixes/deposition.c runs the same
+# operations in the same order, and so gives the same centres to the bit (tests/test_native.py).
 Vec = tuple[float, float, float]
 DOWN: Vec = (0.0, 0.0, -1.0)  # gravity's direction
 UP: Vec = (0.0, 0.0, 1.0)  # the plate's inward normal
+PARALLEL = 1e-12  # the Gram determinant of two contact normals below which they count as parallel
 
 
 def _dot(u: Vec, v: Vec) -> float:
-    """u . v as numpy computes it (a BLAS dot, which may fuse multiplies and adds: the plain sum can
-    differ in the last bit), for the dots whose values the positions are made of."""
-    return float(np.array(u).dot(v))
+    return u[0] * v[0] + u[1] * v[1] + u[2] * v[2]
 
 
 def _axis_dot(m: Vec, v: Vec) -> float:
-    """m . v for m with components 0 and +-1 (the walls, the plate, gravity), bit-identical to numpy's:
-    every product is exact, so fusing changes nothing; the leading 0.0 is the BLAS accumulator's start
-    (it decides the sign of a zero)."""
+    """m . v for m with components 0 and +-1 (the walls, the plate, gravity); the leading 0.0 makes
+    the sign of a zero that of a sum (+0.0)."""
     return 0.0 + m[0] * v[0] + m[1] * v[1] + m[2] * v[2]
 
 
-def _dot_at_least(u: Vec, v: Vec, bound: float) -> bool:
-    """u . v >= bound for unit vectors u, v, decided as with numpy's dot: the plain sum and numpy's differ
-    by a few 1e-16 at most, so only a sum within 1e-13 of the bound is recomputed."""
-    s = u[0] * v[0] + u[1] * v[1] + u[2] * v[2]
-    if abs(s - bound) > 1e-13:
-        return s >= bound
-    return _dot(u, v) >= bound
-
-
 def _pushes(ni: Vec, nj: Vec, across: Vec) -> bool:
-    """Whether both contact forces of the least-squares solution lam of [ni nj] lam = -across are at
-    least -TOL, decided as np.linalg.lstsq would. lam comes from the 2 x 2 normal equations here; it
-    and lstsq's are both within a few 1e-16 x condition number^2 (<= 4 / det, det = 1 - (ni . nj)^2)
-    of the exact solution, so a component farther than 1e-12 / det from -TOL has the same sign in
-    both; lstsq decides the others, and near-parallel normals (det < 1e-4)."""
+    """Whether both contact forces lam of [ni nj] lam = -across (least squares: the 2 x 2 normal
+    equations) are at least -TOL. Near-parallel normals (Gram determinant below PARALLEL) are taken
+    as one contact, whose force the two share."""
     gii = ni[0] * ni[0] + ni[1] * ni[1] + ni[2] * ni[2]
     gjj = nj[0] * nj[0] + nj[1] * nj[1] + nj[2] * nj[2]
     gij = ni[0] * nj[0] + ni[1] * nj[1] + ni[2] * nj[2]
     ri = -(ni[0] * across[0] + ni[1] * across[1] + ni[2] * across[2])
     rj = -(nj[0] * across[0] + nj[1] * across[1] + nj[2] * across[2])
     det = gii * gjj - gij * gij
-    if det > 1e-4:
+    if det > PARALLEL:
         li, lj = (gjj * ri - gij * rj) / det, (gii * rj - gij * ri) / det
-        margin = 1e-12 / det
-        if abs(li + TOL) > margin and abs(lj + TOL) > margin:
-            return li >= -TOL and lj >= -TOL
-    lam, *_ = np.linalg.lstsq(np.column_stack([ni, nj]), -np.array(across), rcond=None)
-    return bool(np.all(lam >= -TOL))
+        return li >= -TOL and lj >= -TOL
+    return (ri + rj) / (gii + gjj) >= -TOL
 
 
 class _Columns:
@@ -122,14 +107,14 @@ class _Columns:
 def _first_root(a: np.ndarray, b: np.ndarray, c: np.ndarray, phi0: float, phi1: float) -> tuple[float, int]:
     """First phi after phi0 towards phi1 with a cos(phi) + b sin(phi) = c, over the rows; (phi, row)
     or (phi1, -1) when no row has one in between."""
-    rho = np.hypot(a, b)
-    rows = np.flatnonzero((rho > 0) & (np.abs(c) <= rho))
-    if not len(rows):
+    rho = np.sqrt(a * a + b * b)
+    rows = np.flatnonzero((rho > 0) & (np.abs(c) <= rho)).tolist()
+    if not rows:
         return phi1, -1
-    base = np.arctan2(b[rows], a[rows])
-    half = np.arccos(c[rows] / rho[rows])  # |c| <= rho: c / rho is within [-1, 1] (division rounds monotonically)
-    k, phi = _nearest(base.tolist(), half.tolist(), phi0, phi1)
-    return (phi, int(rows[k])) if k >= 0 else (phi1, -1)
+    base = [math.atan2(b[k], a[k]) for k in rows]
+    half = [math.acos(c[k] / rho[k]) for k in rows]  # |c| <= rho: c / rho is within [-1, 1] (division rounds monotonically)
+    k, phi = _nearest(base, half, phi0, phi1)
+    return (phi, rows[k]) if k >= 0 else (phi1, -1)
 
 
 def _nearest(base: list[float], half: list[float], phi0: float, phi1: float) -> tuple[int, float]:
@@ -154,33 +139,55 @@ def _first_plane_root(a: list[float], b: list[float], c: list[float], phi0: floa
                       reach: float) -> tuple[float, int]:
     """_first_root called on each row in turn, its phi1 the phi found so far (the planes met along a
     path, one after the other). `reach` bounds hypot(a, b) of every row: a row with |c| beyond it has
-    no root and is passed over; numpy's hypot, arctan2 and arccos (which differ from math's in the
-    last bit) do the others at once (elementwise: the same numbers as row by row)."""
-    rows = [k for k in range(len(a)) if abs(c[k]) <= reach]
+    no root and is passed over."""
     best, which = phi1, -1
-    if not rows:
-        return best, which
-    rho = np.hypot([a[k] for k in rows], [b[k] for k in rows]).tolist()
-    ok = [(k, h) for k, h in zip(rows, rho) if h > 0 and abs(c[k]) <= h]
-    if not ok:
-        return best, which
-    rows = [k for k, _ in ok]
-    base = np.arctan2([b[k] for k in rows], [a[k] for k in rows]).tolist()
-    half = np.arccos([c[k] / h for k, h in ok]).tolist()  # within [-1, 1], as in _first_root
-    for k, bk, hk in zip(rows, base, half):
-        m, phi = _nearest([bk], [hk], phi0, best)
+    for k in range(len(a)):
+        if not abs(c[k]) <= reach:
+            continue
+        h = math.sqrt(a[k] * a[k] + b[k] * b[k])
+        if not (h > 0 and abs(c[k]) <= h):
+            continue
+        m, phi = _nearest([math.atan2(b[k], a[k])], [math.acos(c[k] / h)], phi0, best)  # within [-1, 1], as in _first_root
         if m >= 0:
             best, which = phi, k
     return best, which
 
 
+def _grid(length: float, width: float, radii: np.ndarray) -> tuple[float, int, int]:
+    """The columns' side (at least the largest diameter) and their number along x and y."""
+    cell = 2.0 * float(radii.max()) * 1.0001
+    return cell, max(1, int(length // cell)), max(1, int(width // cell))
+
+
 class _Deposit:
+    """The deposition in Python: the reference, and what runs where the C kernels cannot be built."""
+
     def __init__(self, length: float, width: float, radii: np.ndarray):
         self.L, self.W = length, width
-        self.cols = _Columns(length, width, 2.0 * float(radii.max()) * 1.0001, len(radii))
+        self.cols = _Columns(length, width, _grid(length, width, radii)[0], len(radii))
         self.placed = 0
         self.top = 0.0
         self.walls: list[tuple[str, Vec, float]] = []  # _walls(r) of the sphere being dropped
+
+    def base(self, xyz: np.ndarray, radii: np.ndarray) -> None:
+        """The spheres 0..len(radii)-1 there already (they may overlap each other: a settled bed),
+        each in the column of its centre clipped to the bed."""
+        for j in range(len(radii)):
+            p = xyz[j].copy()
+            p[0], p[1] = min(max(p[0], 0.0), self.L), min(max(p[1], 0.0), self.W)
+            self.cols.add(j, p, float(radii[j]))
+            self.cols.set_centre(j, xyz[j], float(radii[j]))  # its own centre (the columns only need the clipped one)
+            self.top = max(self.top, float(p[2] + radii[j]))
+
+    def drop_many(self, first: int, radii: np.ndarray, xy: np.ndarray) -> list[int]:
+        """Spheres first, first + 1, ... dropped in turn at the points xy; those not at rest."""
+        return [first + k for k, (r, (x, y)) in enumerate(zip(radii.tolist(), xy.tolist())) if not self.drop(first + k, r, x, y)]
+
+    def remove(self, i: int) -> None:
+        self.cols.remove(i)
+
+    def centres(self) -> np.ndarray:
+        return self.cols.xyz.copy()
 
     # constraints: ("s", j) a sphere already placed, ("x0"/"x1"/"y0"/"y1") a side wall
     def _walls(self, r: float) -> list[tuple[str, Vec, float]]:
@@ -297,7 +304,7 @@ class _Deposit:
         normals = [self._normal(cn, p, r) for cn in contacts]
 
         def feasible(d: Vec, skip: tuple[int, ...]) -> bool:
-            return all(_dot_at_least(normals[k], d, -TOL) for k in range(len(contacts)) if k not in skip)
+            return all(_dot(normals[k], d) >= -TOL for k in range(len(contacts)) if k not in skip)
 
         options: list[tuple[float, list, tuple | None]] = []
         if all(_axis_dot(g, nk) >= -TOL for nk in normals):
@@ -363,18 +370,16 @@ class _Deposit:
         if nb:
             idx = np.array(nb, dtype=np.int64)
             cm, Rm = self.cols.xyz[idx], self.cols.r[idx] + r
-            rel = np.array(p) - cm
-            # |rel| as np.linalg.norm(rel, axis=1) computes it
-            touching = np.sqrt(np.add.reduce(rel * rel, axis=1)) - Rm <= 1e-9 * r
-            if touching.any():
-                into = touching & (rel @ np.array(tangent) < 0)
-                if into.any():  # touching one already and heading into it: it is a contact now
-                    return p, contacts + [("s", nb[int(np.flatnonzero(into)[0])])], False, ()
+            rx, ry, rz = p[0] - cm[:, 0], p[1] - cm[:, 1], p[2] - cm[:, 2]
+            into = ((np.sqrt(rx * rx + ry * ry + rz * rz) - Rm <= 1e-9 * r)
+                    & (rx * tangent[0] + ry * tangent[1] + rz * tangent[2] < 0))
+            if into.any():  # touching one already and heading into it: it is a contact now
+                return p, contacts + [("s", nb[int(np.flatnonzero(into)[0])])], False, ()
             if through is None:  # (else that plane comes first)
-                w = np.array(c0) - cm
-                a = 2 * rho * (w @ np.array(e1))
-                b = 2 * rho * (w @ np.array(e2))
-                cc = Rm * Rm - rho * rho - np.einsum("ij,ij->i", w, w)
+                wx, wy, wz = c0[0] - cm[:, 0], c0[1] - cm[:, 1], c0[2] - cm[:, 2]
+                a = 2 * rho * (wx * e1[0] + wy * e1[1] + wz * e1[2])
+                b = 2 * rho * (wx * e2[0] + wy * e2[1] + wz * e2[2])
+                cc = Rm * Rm - rho * rho - (wx * wx + wy * wy + wz * wz)
                 phi, k = _first_root(a, b, cc, phi0, best)
                 if k >= 0:
                     best, event = phi, ("s", nb[k])
@@ -397,6 +402,48 @@ class _Deposit:
         if event[0] == "plate":
             return (p[0], p[1], r), contacts, True, ()
         return p, contacts + [event], False, ()
+
+
+class _NativeDeposit:
+    """The same deposition in C (fixes/deposition.c), through the kernels' library."""
+
+    def __init__(self, lib, length: float, width: float, radii: np.ndarray):
+        self.lib, self.n = lib, len(radii)
+        cell, nx, ny = _grid(length, width, radii)
+        self.handle = lib.slswf_deposit_new(length, width, cell, nx, ny, self.n)
+        if not self.handle:
+            raise MemoryError(f"no memory for the deposition of {self.n} spheres")
+
+    def __del__(self):
+        if getattr(self, "handle", None):
+            self.lib.slswf_deposit_free(self.handle)
+            self.handle = None
+
+    def _check(self, status: int) -> None:
+        if status < 0:
+            raise MemoryError(f"no memory for the deposition of {self.n} spheres")
+
+    def base(self, xyz: np.ndarray, radii: np.ndarray) -> None:
+        xyz, radii = np.ascontiguousarray(xyz, float), np.ascontiguousarray(radii, float)
+        self._check(self.lib.slswf_deposit_base(self.handle, len(radii), native.address(xyz), native.address(radii)))
+
+    def drop_many(self, first: int, radii: np.ndarray, xy: np.ndarray) -> list[int]:
+        radii, xy = np.ascontiguousarray(radii, float), np.ascontiguousarray(xy, float)
+        done = np.zeros(len(radii), dtype=np.int64)
+        self._check(self.lib.slswf_deposit_drop(self.handle, first, len(radii), native.address(radii), native.address(xy),
+                                                native.address(done, np.int64)))
+        return (first + np.flatnonzero(done == 0)).tolist()
+
+    def drop(self, i: int, r: float, x: float, y: float) -> bool:
+        return not self.drop_many(i, np.array([r]), np.array([[x, y]]))
+
+    def remove(self, i: int) -> None:
+        self.lib.slswf_deposit_remove(self.handle, i)
+
+    def centres(self) -> np.ndarray:
+        out = np.zeros((self.n, 3))
+        self.lib.slswf_deposit_centres(self.handle, native.address(out))
+        return out
 
 
 def _tangent(e1: Vec, e2: Vec, phi0: float, phi_end: float) -> Vec:
@@ -433,17 +480,19 @@ def deposit(radii: np.ndarray, length: float, width: float, rng: np.random.Gener
     b_xyz, b_r = (np.zeros((0, 3)), np.zeros(0)) if base is None else (np.asarray(base[0], float), np.asarray(base[1], float))
     nb = len(b_r)
     every = np.r_[b_r, radii]
-    dep = _Deposit(length, width, every)
-    for j in range(nb):  # the spheres there already (they may overlap each other: a settled bed)
-        p = b_xyz[j].copy()
-        p[0], p[1] = min(max(p[0], 0.0), length), min(max(p[1], 0.0), width)
-        dep.cols.add(j, p, float(b_r[j]))
-        dep.cols.set_centre(j, b_xyz[j], float(b_r[j]))  # its own centre (the columns only need the clipped one)
-        dep.top = max(dep.top, float(p[2] + b_r[j]))
-    unfinished = [nb + i for i, r in enumerate(radii) if not dep.drop(nb + i, float(r), rng.uniform(r, length - r), rng.uniform(r, width - r))]
+    if not (np.isfinite(every).all() and np.isfinite(b_xyz).all()):  # (C and Python would fail differently)
+        raise ValueError("the deposition needs finite radii and base centres")
+    lib = native.kernels()
+    dep = _NativeDeposit(lib, length, width, every) if lib is not None else _Deposit(length, width, every)
+    dep.base(b_xyz, b_r)
+    # the drop points, x then y for each sphere in turn (the numbers of one rng.uniform call per coordinate)
+    low = np.repeat(radii, 2)
+    high = np.column_stack([length - radii, width - radii]).ravel()
+    unfinished = dep.drop_many(nb, radii, rng.uniform(low, high).reshape(-1, 2))
     counts = {"redropped_overlapping": 0, "redropped_unfinished": 0}
     for _ in range(5):
-        bad = overlapping(dep.cols.xyz, every)
+        xyz = dep.centres()
+        bad = overlapping(xyz, every)
         bad = bad[bad >= nb]  # the base's own overlaps are its contacts
         counts["redropped_overlapping"] += len(bad)
         counts["redropped_unfinished"] += len(unfinished)
@@ -451,10 +500,10 @@ def deposit(radii: np.ndarray, length: float, width: float, rng: np.random.Gener
         if not again:
             if report is not None:
                 report.update(counts)
-            return dep.cols.xyz[nb:].copy()
+            return xyz[nb:].copy()
         unfinished = []
         for i in again:
-            dep.cols.remove(i)
+            dep.remove(i)
             r = float(every[i])
             if not dep.drop(i, r, rng.uniform(r, length - r), rng.uniform(r, width - r)):
                 unfinished.append(i)

@@ -1,6 +1,7 @@
-"""slswf's per-step kernels in C (`fixes/step_kernels.c`), built at first use with the machine's C
-compiler and loaded with ctypes; None where they cannot be, and the callers then run the same
-operations in numpy, with the same numbers (tests/test_native.py).
+"""slswf's kernels in C, built at first use with the machine's C compiler into one library and
+loaded with ctypes: the per-step kernels (`fixes/step_kernels.c`) and the geometric deposition of
+deposited beds (`fixes/deposition.c`). None where they cannot be built, and the callers then run
+the same operations in numpy or Python, with the same numbers (tests/test_native.py).
 
 The library is built once per source and compiler into the cache (`$SLSWF_CACHE`, else
 ~/.cache/slswf, under `native/`), written to a private name and renamed into place, so that the
@@ -34,9 +35,12 @@ import numpy as np
 
 from .datafiles import folder
 
-SOURCE = "step_kernels.c"
-# no -ffast-math, no fused multiply-add: numpy's operations and roundings, to the bit
-FLAGS = ("-O2", "-std=c99", "-fPIC", "-shared", "-ffp-contract=off", "-fno-fast-math")
+SOURCES = ("step_kernels.c", "deposition.c")  # in fixes/, compiled together
+# no -ffast-math, no fused multiply-add: numpy's operations and roundings, to the bit; libm: the
+# deposition's sin, cos, atan2 and acos are the C library's, as Python's math module's are
+FLAGS = ("-O2", "-std=c99", "-fPIC", "-shared", "-ffp-contract=off", "-fno-fast-math", "-fno-builtin-sin",
+         "-fno-builtin-cos")  # (else GCC may call sincos for a pair: the same bits on glibc, but not what is written)
+LIBS = ("-lm",)
 
 _SIGNATURES = {
     "slswf_observe": (None, [ctypes.c_void_p, ctypes.c_int64, ctypes.c_double, ctypes.c_double, ctypes.c_void_p,
@@ -46,6 +50,14 @@ _SIGNATURES = {
     "slswf_laser_runs_at": (ctypes.c_int64, [ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_int64,
                                              ctypes.c_int64, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_double, ctypes.c_void_p,
                                              ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p]),
+    "slswf_deposit_new": (ctypes.c_void_p, [ctypes.c_double, ctypes.c_double, ctypes.c_double, ctypes.c_int64, ctypes.c_int64,
+                                            ctypes.c_int64]),
+    "slswf_deposit_free": (None, [ctypes.c_void_p]),
+    "slswf_deposit_base": (ctypes.c_int64, [ctypes.c_void_p, ctypes.c_int64, ctypes.c_void_p, ctypes.c_void_p]),
+    "slswf_deposit_drop": (ctypes.c_int64, [ctypes.c_void_p, ctypes.c_int64, ctypes.c_int64, ctypes.c_void_p, ctypes.c_void_p,
+                                            ctypes.c_void_p]),
+    "slswf_deposit_remove": (None, [ctypes.c_void_p, ctypes.c_int64]),
+    "slswf_deposit_centres": (None, [ctypes.c_void_p, ctypes.c_void_p]),
     "slswf_laser_runs": (None, [ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_int64, ctypes.c_int64,
                                  ctypes.c_void_p, ctypes.c_void_p, ctypes.c_double, ctypes.c_void_p, ctypes.c_int64, ctypes.c_void_p]),
 }
@@ -123,10 +135,16 @@ def compiler_identity(cc: list[str]) -> str:
     return "\0".join(out)
 
 
-def library_path(source: str, identity: str) -> Path:
-    """Where the library built from `source` by the compiler `identity` is kept: one file per
-    source text, compiler, flags and machine type."""
-    key = hashlib.sha256("\0".join([source, identity, *FLAGS, platform.system(), platform.machine()]).encode()).hexdigest()[:16]
+def sources() -> dict[str, str]:
+    """The C sources by file name (SOURCES, read from fixes/)."""
+    return {name: (folder("fixes") / name).read_text() for name in SOURCES}
+
+
+def library_path(source: dict[str, str], identity: str) -> Path:
+    """Where the library built from the sources `source` (by name) by the compiler `identity` is
+    kept: one file per source text, compiler, flags and machine type."""
+    texts = [part for name, text in source.items() for part in (name, text)]
+    key = hashlib.sha256("\0".join([*texts, identity, *FLAGS, *LIBS, platform.system(), platform.machine()]).encode()).hexdigest()[:16]
     return cache_folder() / f"step_kernels-{key}.so"
 
 
@@ -145,16 +163,18 @@ def _write_marker(path: Path, why: str) -> None:
         pass
 
 
-def build(source: str, target: Path, cc: list[str]) -> None:
-    """Compile `source` into `target`, try it in a new process, and put it in place with its digest
-    beside it (`.sha256`); raises Failure."""
+def build(source: dict[str, str], target: Path, cc: list[str]) -> None:
+    """Compile the sources `source` (by name) into `target`, try it in a new process, and put it in
+    place with its digest beside it (`.sha256`); raises Failure."""
     try:
         target.parent.mkdir(parents=True, exist_ok=True)
         with tempfile.TemporaryDirectory(dir=target.parent) as work:
-            src = Path(work) / SOURCE
-            src.write_text(source)
+            files = []
+            for name, text in source.items():
+                files.append(str(Path(work) / name))
+                Path(files[-1]).write_text(text)
             out = Path(work) / target.name
-            code, said, err = _run([*cc, *FLAGS, "-o", str(out), str(src)], COMPILE_TIMEOUT)
+            code, said, err = _run([*cc, *FLAGS, "-o", str(out), *files, *LIBS], COMPILE_TIMEOUT)
             if code is None:
                 _write_marker(_hung_marker(cc), f"{shlex.join(cc)} did not finish a build in {COMPILE_TIMEOUT:g} s")
                 raise Failure(f"{shlex.join(cc)} did not finish a build in {COMPILE_TIMEOUT:g} s; check CC")
@@ -265,7 +285,7 @@ def _trial(path: Path) -> None:
 def _find_or_build() -> ctypes.CDLL:
     """The kernels of this source, compiler and CPU: loaded from the cache where an intact library
     is, else built (unless that build failed before, lastingly); raises Failure."""
-    source = (folder("fixes") / SOURCE).read_text()
+    source = sources()
     cc = compiler()
     path = library_path(source, compiler_identity(cc))
     failed = path.with_suffix(".failed")
@@ -300,8 +320,8 @@ def kernels() -> ctypes.CDLL | None:
         try:
             lib = _find_or_build()
         except Failure as e:
-            warnings.warn(f"slswf's native step kernels are not used ({e}): the per-step loops run in numpy, with the "
-                          f"same results, slower at large beds", RuntimeWarning, stacklevel=2)
+            warnings.warn(f"slswf's native step kernels are not used ({e}): the per-step loops run in numpy and the "
+                          f"deposition in Python, with the same results, slower at large beds", RuntimeWarning, stacklevel=2)
     _state["lib"] = lib
     return lib
 

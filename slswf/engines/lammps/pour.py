@@ -25,6 +25,7 @@ from ...core.errors import SceneError
 from ...core.progress import bar as progress_bar
 from ...core.text import fmt, template
 from ...scene import Scene
+from . import far_sleepers
 from .mpi import mpi_rank, new_lammps, working_directory, world_size
 
 POUR_RESTITUTION = 0.3  # [A] numerical pour damping; the bed is frozen before heating
@@ -156,6 +157,7 @@ def _sphere_mass(density: float, radius: float) -> float:
 def pour(scene: Scene, work: Path, progress: bool) -> dict:
     """Pour the scene's bed in `work` (bed.data, in.bed.lammps, log.bed.lammps); returns its info."""
     t_start = time.perf_counter()
+    work = work.resolve()  # (LAMMPS runs in it: a relative cache folder would be relative to itself there)
     rng = np.random.default_rng(scene.seed)
     radii = bed_mod.sample_radii(scene, rng)
     params = pour_parameters(scene, radii)
@@ -183,6 +185,7 @@ def pour(scene: Scene, work: Path, progress: bool) -> dict:
     settled = False
     sleeps = "damping" in params  # deposited: the spheres at rest fall asleep once few move
     t_asleep, awake = None, len(radii)
+    far: far_sleepers.FarSleepers | None = None  # the sleepers taken out of LAMMPS (far_sleepers.py)
     set_up = True  # the next run sets up (the first, and the first after the spheres fall asleep: run.rst)
     with working_directory(work):
         lmp = new_lammps(log="log.bed.lammps")
@@ -206,11 +209,21 @@ def pour(scene: Scene, work: Path, progress: bool) -> dict:
                 if t > t_min and vmax < v_rest:
                     settled = True
                     break
+                if far is not None:  # an awake sphere halfway to the sleepers taken out: draw them again
+                    ids = lmp.numpy.extract_atom("id")[: len(speed)].copy()
+                    x = lmp.numpy.extract_atom("x")[: len(speed)].copy()
+                    set_up = far.watch(lmp, t, ids, x, vmax, chunk * params["timestep"])
                 if sleeps and t_asleep is None and t > t_min and moving.mean() <= ASLEEP_SHARE:
                     x = lmp.numpy.extract_atom("x")[: len(speed)]
                     ids = lmp.numpy.extract_atom("id")[: len(speed)]
-                    awake = fall_asleep(lmp, awake_ids(x, lmp.numpy.extract_atom("radius")[: len(speed)], ids, moving))
+                    rad = lmp.numpy.extract_atom("radius")[: len(speed)]
+                    live = awake_ids(x, rad, ids, moving)
+                    x, ids, rad = x.copy(), ids.copy(), rad.copy()  # (LAMMPS' own arrays: the commands below may move them)
+                    awake = fall_asleep(lmp, live)
                     t_asleep, set_up = t, True
+                    if len(radii) - awake >= far_sleepers.FAR_MIN:
+                        far = far_sleepers.FarSleepers(ids, x, rad, live, params["skin"], work, scene.material.density, box)
+                        far.draw(lmp, t, ids, x)
                     # the awake settle at least this long: one check at rest could be a turning point
                     t_min = max(t_min, t + AWAKE_CONTACT_TIMES * params["contact_time"])
             bar.close()
@@ -220,13 +233,19 @@ def pour(scene: Scene, work: Path, progress: bool) -> dict:
             rr = lmp.numpy.extract_atom("radius")[: len(tag)].copy()
         finally:
             lmp.close()
+    if far is not None:  # the sleepers taken out lie where they fell asleep
+        n_now += int(far.out.sum())
+        tag, x, rr = far.merged(tag, x, rr)
     order = np.argsort(tag)
     xyz, radius = x[order], rr[order]
     if n_now != len(radii):
         raise RuntimeError(f"bed pour lost atoms: {len(radii) - n_now}")
+    if not np.array_equal(tag[order], np.arange(1, len(radii) + 1)):  # each sphere once, in LAMMPS or taken out
+        raise RuntimeError("bed pour: the settled atoms are not the spheres 1..N, each once")
     bed_mod.write_data(work / "bed.data", xyz, radius, scene.material.density,
                        bed_mod.data_box(scene.bed.length, scene.bed.width, xyz, radius))
     t_end = time.perf_counter()
     return {"pour": params, **({"deposition": placing} if placing else {}), "settled": settled, "settle_time_s": t, "fastest_at_end_m_s": vmax,
-            **({"asleep_at_s": t_asleep, "awake_particles": awake} if sleeps else {}), "v_rest_m_s": v_rest, "packing": scene.bed.packing,
+            **({"asleep_at_s": t_asleep, "awake_particles": awake, "far_asleep": [] if far is None else far.events}
+               if sleeps else {}), "v_rest_m_s": v_rest, "packing": scene.bed.packing,
             "generation_wall_s": {"placement": t_placed - t_start, "settle": t_end - t_placed, "total": t_end - t_start}}
