@@ -115,6 +115,8 @@ def sample_radii(scene: Scene, rng: np.random.Generator, thickness: float | None
         else:  # lognormal with median particle_radius, truncated to [r_min, r_max]
             r = b.particle_radius * np.exp(rng.normal(0.0, b.radius_sigma, k))
             r = r[(r >= b.r_min) & (r <= b.r_max)]
+            if not len(r):  # none of this batch in range (the scene keeps at least 0.1 % of the distribution)
+                continue
         cum = vol + np.cumsum(4.0 / 3.0 * math.pi * r**3)
         stop = np.searchsorted(cum, target) + 1
         out.append(r[:stop])

@@ -59,6 +59,18 @@ class MaterialBase(_Model):
     preset: Literal[PRESETS + ("none",)] = "PA12"  # type: ignore[valid-type]
 
 
+MIN_RADIUS = 1e-7  # m: the smallest particle radius slswf takes
+MIN_LOGNORMAL_SHARE = 1e-3  # the least share of a lognormal distribution its truncation may keep
+
+
+def _lognormal_share(median: float, sigma: float, lo: float, hi: float) -> float:
+    """The share of a lognormal distribution (median, sigma of ln r) within [lo, hi]."""
+    if sigma == 0:
+        return 1.0 if lo <= median <= hi else 0.0
+    z = [math.log(v / median) / (sigma * math.sqrt(2.0)) for v in (lo, hi)]
+    return 0.5 * (math.erf(z[1]) - math.erf(z[0]))
+
+
 class BedBase(_Model):
     length: Length = 3.0e-3
     width: Length = 1.0e-3
@@ -86,6 +98,17 @@ class BedBase(_Model):
                 raise SceneError("bed.particle_radius", f"need radius_min <= particle_radius <= radius_max ({self.r_min:g} <= {r:g} <= {self.r_max:g})")
             if not self.r_min < self.r_max:
                 raise SceneError("bed.radius_max", f"must exceed radius_min for a {self.radius_distribution} distribution (or use monodisperse)")
+        # DEM of cohesionless powder: below a tenth of a micrometre it is not a model of anything (and r^3 underflows)
+        if self.r_min < MIN_RADIUS:
+            field = "bed.particle_radius" if self.radius_distribution == "monodisperse" else "bed.radius_min"
+            raise SceneError(field, f"{self.r_min:g} m is below {MIN_RADIUS:g} m: slswf's contact and heat laws are for "
+                                    "cohesionless powder of micrometre particles and larger")
+        if self.radius_distribution == "lognormal":
+            inside = _lognormal_share(r, self.radius_sigma, self.r_min, self.r_max)
+            if inside < MIN_LOGNORMAL_SHARE:
+                raise SceneError("bed.radius_sigma", f"only {inside:.2g} of the lognormal distribution (median {r:g} m, sigma "
+                                                     f"{self.radius_sigma:g}) lies within radius_min..radius_max; widen the range "
+                                                     "or lower radius_sigma")
         # the pour starts from a lattice of spacing 2.2 r_max: at least one site across the bed
         if 2.2 * self.r_max > min(self.length, self.width) or 2 * self.r_max >= self.thickness:
             raise SceneError("bed.particle_radius", f"particles (largest radius {self.r_max:g} m) are larger than the bed: 2.2 x the "

@@ -298,6 +298,18 @@ def test_awake_spheres_settle_on_sleeping_ones_for_as_long_as_they_move(tmp_path
     np.testing.assert_array_equal(b.xyz[asleep], x0[asleep])
 
 
+def test_a_polydisperse_deposited_bed_rests_no_sooner_than_its_heaviest_spheres_can_load(tmp_path):
+    """The deposited spheres start at rest: no rest before 10 contact times of the heaviest sphere
+    (the step and the contact time follow the lightest). With 10 of the lightest's, a 1-50 um bed
+    was taken as settled at its first check, before any sphere had sped up to the rest speed."""
+    b = build(make_scene(bed=small_bed_fields(radius_distribution="uniform", radius_min=20e-6, radius_max=60e-6,
+                                              particle_radius=40e-6), laser={"path": [[0.1e-3, 0.3e-3], [0.5e-3, 0.3e-3]]}),
+              cache=tmp_path)
+    t_c = b.info["pour"]["contact_time"]
+    assert b.info["settle_min_s"] == pytest.approx(10 * t_c * (b.radius.max() / b.radius.min()) ** 1.5)
+    assert b.info["settle_min_s"] > 40 * t_c and b.info["settled"] and b.info["settle_time_s"] >= b.info["settle_min_s"]
+
+
 def test_far_from_awake_never_takes_a_sleeper_within_reach():
     """The far test bounds the gap from below: a sleeper it calls far is farther than the reach
     from every awake sphere (brute force, radii 10 to 60 um)."""

@@ -23,6 +23,13 @@ BAD = [
     (["--set", 'name="x; shell rm -rf /"'], "name"),
     (["--set", "material.absorptivity=1.5"], "material.absorptivity"),
     (["--set", "numerics.frozen_contacts=true"], "numerics.frozen_contacts"),
+    (["--set", "bed.particle_radius=1e-120"], "bed.particle_radius"),  # (r^3 underflowed: a ZeroDivisionError)
+    (["--set", 'bed.radius_distribution="lognormal"', "--set", "bed.radius_sigma=2", "--set", "bed.radius_min=49.9999e-6",
+      "--set", "bed.radius_max=50.0001e-6"], "bed.radius_sigma"),  # (no radius in range: an IndexError)
+    # a column 2.2 largest radii wide, radii 1:100: the deposition leaves spheres overlapping (a RuntimeError)
+    (["--set", "bed.length=0.1101e-3", "--set", "bed.width=0.125e-3", "--set", "bed.thickness=16e-3", "--set",
+      'bed.radius_distribution="uniform"', "--set", "bed.radius_min=0.5e-6", "--set", "bed.radius_max=50e-6", "--set",
+      "bed.particle_radius=25e-6", "--set", "laser.path=[[0.05e-3,0.02e-3],[0.05e-3,0.1e-3]]"], "bed.packing"),
 ]
 
 

@@ -59,6 +59,11 @@ def _pushes(ni: Vec, nj: Vec, across: Vec) -> bool:
     return (ri + rj) / (gii + gjj) >= -TOL
 
 
+class DepositionFailed(RuntimeError):
+    """Spheres still overlapping or not at rest after the re-drops (a bed too narrow for its
+    radius mix, as a rule)."""
+
+
 class _Columns:
     """Spheres by vertical column of a square grid in x, y (cell side >= the largest diameter)."""
 
@@ -507,4 +512,4 @@ def deposit(radii: np.ndarray, length: float, width: float, rng: np.random.Gener
             r = float(every[i])
             if not dep.drop(i, r, rng.uniform(r, length - r), rng.uniform(r, width - r)):
                 unfinished.append(i)
-    raise RuntimeError(f"the deposition left {len(again)} spheres overlapping or not at rest after 5 tries: use bed.packing = \"poured\"")
+    raise DepositionFailed(f"the deposition left {len(again)} spheres overlapping or not at rest after 5 tries")

@@ -20,7 +20,7 @@ from scipy.spatial import cKDTree
 
 from ... import bed as bed_mod
 from ...core.constants import GRAVITY
-from ...core.deposition import deposit
+from ...core.deposition import DepositionFailed, deposit
 from ...core.errors import SceneError
 from ...core.progress import bar as progress_bar
 from ...core.text import fmt, template
@@ -165,15 +165,23 @@ def pour(scene: Scene, work: Path, progress: bool) -> dict:
     if scene.bed.packing == "deposited":
         # dropped and rolled into place (slswf/core/deposition.py): LAMMPS only settles a packing
         # already dense and at rest, over a few contact times instead of the fall of a loose lattice
-        xyz0 = deposit(radii, scene.bed.length, scene.bed.width, rng, report=placing)
+        try:
+            xyz0 = deposit(radii, scene.bed.length, scene.bed.width, rng, report=placing)
+        except DepositionFailed as e:
+            raise SceneError("bed.packing", f"{e}: use bed.packing = \"poured\", or a wider bed or a narrower radius "
+                                            "range") from None
         height = float((xyz0[:, 2] + radii).max() + 4 * radii.max())
         chunk = max(1, int(round(SETTLE_CHECK_CONTACT_TIMES * params["contact_time"] / params["timestep"])))
-        t_min = 10 * params["contact_time"]
+        # no rest before 10 contact times of the heaviest sphere (the step follows the lightest's):
+        # the deposited spheres start at rest, and on a 1-50 um bed the first check after 10 of the
+        # lightest's came before any had sped up to the rest speed, an unsettled bed taken as settled
+        t_min = 10 * params["contact_time"] * (float(radii.max()) / float(radii.min())) ** 1.5
         params["damping"] = SETTLE_DAMPING
     else:
         xyz0, height = initial_positions(scene, radii, rng)
         chunk = max(1, int(round(2e-3 / params["timestep"])))
         t_min = 2 * math.sqrt(2 * height / GRAVITY)  # nothing can be at rest before the top layer lands
+    t_floor = t_min  # no rest before this
     t_placed = time.perf_counter()
     box = (scene.bed.length, scene.bed.width, height)
     bed_mod.write_data(work / "init.data", xyz0, radii, scene.material.density, box)
@@ -245,7 +253,7 @@ def pour(scene: Scene, work: Path, progress: bool) -> dict:
     bed_mod.write_data(work / "bed.data", xyz, radius, scene.material.density,
                        bed_mod.data_box(scene.bed.length, scene.bed.width, xyz, radius))
     t_end = time.perf_counter()
-    return {"pour": params, **({"deposition": placing} if placing else {}), "settled": settled, "settle_time_s": t, "fastest_at_end_m_s": vmax,
+    return {"pour": params, **({"deposition": placing} if placing else {}), "settled": settled, "settle_time_s": t, "settle_min_s": t_floor, "fastest_at_end_m_s": vmax,
             **({"asleep_at_s": t_asleep, "awake_particles": awake, "far_asleep": [] if far is None else far.events}
                if sleeps else {}), "v_rest_m_s": v_rest, "packing": scene.bed.packing,
             "generation_wall_s": {"placement": t_placed - t_start, "settle": t_end - t_placed, "total": t_end - t_start}}

@@ -33,7 +33,8 @@ from scipy.spatial import cKDTree
 
 from ... import bed as bed_mod
 from ...core.constants import GRAVITY
-from ...core.deposition import deposit
+from ...core.deposition import DepositionFailed, deposit
+from ...core.errors import SceneError
 from ...core.geometry import Grid, surface_height
 from ...core.text import fmt, template
 from ...scene import Scene
@@ -161,7 +162,10 @@ def _spread(scene: Scene, previous: bed_mod.BedData, xyz: np.ndarray, held: np.n
     fill = z_blade - surface_before  # from the previous layer's mean surface to the blade's edge
     r_new = bed_mod.sample_radii(scene, rng, thickness=SPREAD_EXCESS * fill)
     placing: dict = {}
-    new = deposit(r_new, b.length, b.width, rng, base=(xyz, r_old), report=placing)
+    try:
+        new = deposit(r_new, b.length, b.width, rng, base=(xyz, r_old), report=placing)
+    except DepositionFailed as e:
+        raise SceneError("layers.thickness", f"layer {layer}: {e}; try a thicker layer or a wider bed") from None
     t_placed = time.perf_counter()
     radii = np.r_[r_old, r_new]
     allxyz = np.r_[xyz, new]
