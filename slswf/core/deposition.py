@@ -67,9 +67,8 @@ class DepositionFailed(RuntimeError):
 class _Columns:
     """Spheres by vertical column of a square grid in x, y (cell side >= the largest diameter)."""
 
-    def __init__(self, length: float, width: float, cell: float, n: int):
-        self.cell = cell
-        self.nx, self.ny = max(1, int(length // cell)), max(1, int(width // cell))
+    def __init__(self, grid: tuple[float, int, int], n: int):
+        self.cell, self.nx, self.ny = grid  # _grid's
         self.members: list[list[int]] = [[] for _ in range(self.nx * self.ny)]
         self.around: dict[tuple[int, int, int], list[list[int]]] = {}  # near's columns, by (cx, cy, reach)
         self.xyz = np.zeros((n, 3))  # for the moves' array work over neighbours
@@ -169,7 +168,7 @@ class _Deposit:
 
     def __init__(self, length: float, width: float, radii: np.ndarray):
         self.L, self.W = length, width
-        self.cols = _Columns(length, width, _grid(length, width, radii)[0], len(radii))
+        self.cols = _Columns(_grid(length, width, radii), len(radii))
         self.placed = 0
         self.top = 0.0
         self.walls: list[tuple[str, Vec, float]] = []  # _walls(r) of the sphere being dropped

@@ -67,8 +67,8 @@ class FarSleepers:
         self.xyz[ids], self.radius[ids] = xyz, radius
         self.awake = np.zeros(n, dtype=bool)
         self.awake[awake] = True
-        self.present = np.zeros(n, dtype=bool)  # in LAMMPS now
-        self.present[ids] = True
+        self.known = np.zeros(n, dtype=bool)  # the IDs of the bed's spheres: each is in LAMMPS or out
+        self.known[ids] = True
         self.out = np.zeros(n, dtype=bool)
         self.reach = FAR_REACH * float(radius.mean())
         self.skin, self.work, self.density, self.box = skin, work, density, box
@@ -83,7 +83,7 @@ class FarSleepers:
         self.xyz[ids[awake_here]] = x[awake_here]
         self.origin[:] = np.nan
         self.origin[ids[awake_here]] = x[awake_here]
-        every = np.flatnonzero(self.present | self.out)
+        every = np.flatnonzero(self.known)
         far = far_from_awake(self.xyz[every], self.radius[every], self.awake[every], self.reach)
         out = np.zeros_like(self.out)
         if far.sum() >= FAR_MIN:
@@ -97,7 +97,6 @@ class FarSleepers:
             path.unlink()
         if len(more):
             _take_out(lmp, more)
-        self.present[back], self.present[more] = True, False
         self.out = out
         if len(back) or len(more) or not self.events:
             self.events.append({"at_s": t, "taken_out": int(out.sum()), "read_back": len(back)})
