@@ -43,7 +43,7 @@ void slswf_observe(const double *temperature, int64_t n, double t, double t_fuse
 
 /* One run's power: (cum[j1] - cum[j0]) * g, rounded in numpy's order (_run_sums: the difference
  * first, then the product). */
-static inline double run_power(const double *cum, int64_t j0, int64_t j1, double g) {
+static inline double run_power(const double *cum, int32_t j0, int32_t j1, double g) {
     const double d = cum[j1] - cum[j0];
     return d * g;
 }
@@ -54,8 +54,9 @@ static inline double run_power(const double *cum, int64_t j0, int64_t j1, double
  * row_runs[i0]) and added into absorbed[owner] in that order (as np.bincount adds its weights);
  * absorbed (n values, zeroed by the caller) is then multiplied by a. The caller sums `sums` with
  * numpy (pairwise), so that the transmitted power, a small difference of two large sums, is the
- * same to the bit too. */
-void slswf_laser_runs(const int64_t *row_runs, const int64_t *run_j0, const int64_t *run_j1, const int64_t *owner,
+ * same to the bit too. Columns and owners are int32: a run is 12 bytes to read (and 8 to write),
+ * against 24 as int64; the pass streams through memory, so bytes are its time. */
+void slswf_laser_runs(const int64_t *row_runs, const int32_t *run_j0, const int32_t *run_j1, const int32_t *owner,
                       int64_t i0, int64_t i1, const double *gx, const double *cum, double a, double *absorbed, int64_t n,
                       double *sums) {
     int64_t m = 0;
@@ -91,7 +92,7 @@ void slswf_add_heat_at(double *heatflow, double *ledger, const int64_t *at, cons
  * mark: n bytes, zero on entry and on return) in the same order; the particles touched are listed
  * in at[0..m) in the order first met, and values[q] = acc[at[q]] * a. Returns m. The same numbers as
  * slswf_laser_runs gives those particles (the others get 0), without a pass over all n. */
-int64_t slswf_laser_runs_at(const int64_t *row_runs, const int64_t *run_j0, const int64_t *run_j1, const int64_t *owner,
+int64_t slswf_laser_runs_at(const int64_t *row_runs, const int32_t *run_j0, const int32_t *run_j1, const int32_t *owner,
                             int64_t i0, int64_t i1, const double *gx, const double *cum, double a, double *acc,
                             unsigned char *mark, int64_t *at, double *values, double *sums) {
     int64_t m = 0, r = 0;
@@ -99,7 +100,7 @@ int64_t slswf_laser_runs_at(const int64_t *row_runs, const int64_t *run_j0, cons
         const double g = gx[i - i0];
         for (int64_t k = row_runs[i]; k < row_runs[i + 1]; k++) {
             const double s = run_power(cum, run_j0[k], run_j1[k], g);
-            const int64_t o = owner[k];
+            const int32_t o = owner[k];
             if (!mark[o]) {
                 mark[o] = 1;
                 at[m++] = o;

@@ -201,8 +201,10 @@ def test_the_beams_split_in_c_is_numpys_to_the_bit(kernels_on, on_rank):
         q, t_s, r_s = c_way.split_separable(i0, i1, j0, j1, gx, gy, rows, sparse=True)
         assert isinstance(q, Sparse) and len(set(q.at.tolist())) == len(q.at)
         assert dense(q, len(a_np)).tobytes() == a_np.tobytes() and t_s == t_np and r_s == r_np
-        acc, mark = c_way._scratch(len(a_np))
-        assert not acc.any() and not mark.any()  # left zeroed for the next step
+        runs = c_way._runs(rows)
+        assert not runs.acc.any() and not runs.mark.any()  # left zeroed for the next step
+        q_again, _, _ = c_way.split_separable(i0, i1, j0, j1, gx[::-1].copy(), gy, rows, sparse=True)
+        assert dense(q, len(a_np)).tobytes() == a_np.tobytes()  # a Sparse is the caller's: the next split leaves it
 
 
 @needs_cc

@@ -32,9 +32,29 @@ ABSORPTION = Spec("surface: the first sphere a ray meets absorbs A of it; volume
                   default="surface")
 
 
-def gaussian_flux(r2: np.ndarray, power: float, radius: float) -> np.ndarray:
-    """q0(r) = 2P/(pi r_l^2) exp(-2 r^2/r_l^2), W/m2, r_l the 1/e^2 radius (eq. 12)."""
-    return 2.0 * power / (math.pi * radius**2) * np.exp(-2.0 * r2 / radius**2)
+class _Runs:
+    """A set of runs (all of the map's, or a rank's): row starts (int64: row_runs[i]:row_runs[i + 1]
+    are row i's), first and end columns and owners (int32, as the C kernels take them: their pass
+    streams through memory, and 12 bytes a run take less time than 24), with the kernels'
+    arguments and buffers made once: a step's split then allocates nothing of the runs' size (a
+    new megabyte array each step cost its page faults) and checks no array again."""
+
+    def __init__(self, row_runs: np.ndarray, j0: np.ndarray, j1: np.ndarray, owner: np.ndarray, n: int, lib):
+        columns = int(j1.max()) if len(j1) else 0
+        if max(n, columns) >= 2**31:
+            raise ValueError(f"{n} particles, {columns} pixel columns: the exposure's runs hold them as int32")
+        self.row_runs = np.ascontiguousarray(row_runs, dtype=np.int64)
+        self.j0, self.j1, self.owner = (np.ascontiguousarray(x, dtype=np.int32) for x in (j0, j1, owner))
+        self.n = n
+        if lib is None:
+            return
+        self.args = [native.address(self.row_runs, np.int64)] + [native.address(x, np.int32) for x in (self.j0, self.j1, self.owner)]
+        m = len(j0)
+        self.sums, self.at, self.values = np.empty(m), np.empty(m, dtype=np.int64), np.empty(m)
+        self.acc, self.mark = np.zeros(n), np.zeros(n, dtype=np.uint8)
+        self.sums_address = native.address(self.sums)
+        self.buffers = [native.address(self.acc), native.address(self.mark, np.uint8), native.address(self.at, np.int64),
+                        native.address(self.values), self.sums_address]
 
 
 class SurfaceExposure:
@@ -54,11 +74,11 @@ class SurfaceExposure:
         who = owner[ix, j0]
         lit = who >= 0
         self.run_ix, self.run_j0, self.run_j1, self.run_owner = (np.ascontiguousarray(a[lit], dtype=np.int64) for a in (ix, j0, j1, who))
-        # runs of row i: row_runs[i]:row_runs[i + 1] (int64, as the C kernels take them)
+        # runs of row i: row_runs[i]:row_runs[i + 1]
         self.row_runs = np.searchsorted(self.run_ix, np.arange(nx + 1)).astype(np.int64)
-        self._rank: tuple | None = None
         self._lib = native.kernels()
-        self._acc: tuple[np.ndarray, np.ndarray] | None = None
+        self._all: _Runs | None = None
+        self._rank: tuple[np.ndarray, _Runs] | None = None
 
     def split(self, i0: int, i1: int, j0: int, j1: int, q: np.ndarray) -> tuple[np.ndarray, float, float]:
         """(W absorbed by each particle, W transmitted to the plate, W reflected) of the pixel
@@ -87,29 +107,20 @@ class SurfaceExposure:
         cum[: j0 + 1] = 0.0
         np.cumsum(gy, out=cum[j0 + 1: j1 + 1])
         cum[j1 + 1:] = cum[j1]
-        if rows is None:
-            run_rows, run_j0, run_j1, who, n = self.row_runs, self.run_j0, self.run_j1, self.run_owner, self.n
-        else:
-            run_rows, run_j0, run_j1, who = self._runs_of(rows)
-            n = len(rows)
+        runs = self._runs(rows)
         if self._lib is not None:
             gx = np.ascontiguousarray(gx, dtype=np.float64)
-            runs = [native.address(a, np.int64) for a in (run_rows, run_j0, run_j1, who)]
-            sums = np.empty(int(run_rows[i1] - run_rows[i0]))
+            sums = runs.sums[: int(runs.row_runs[i1] - runs.row_runs[i0])]  # the window's rows' runs, in their order
             if sparse:  # a few particles under a narrow beam: no pass over all of them
-                acc, mark = self._scratch(n)
-                at, values = np.empty(len(sums), dtype=np.int64), np.empty(len(sums))
-                m = self._lib.slswf_laser_runs_at(*runs, i0, i1, native.address(gx), native.address(cum), self.a,
-                                                  native.address(acc), native.address(mark, np.uint8),
-                                                  native.address(at, np.int64), native.address(values), native.address(sums))
-                absorbed = Sparse(at[:m], values[:m])
+                m = self._lib.slswf_laser_runs_at(*runs.args, i0, i1, native.address(gx), native.address(cum), self.a, *runs.buffers)
+                absorbed = Sparse(runs.at[:m].copy(), runs.values[:m].copy())  # copies: the buffers are the next step's
             else:  # one pass over the runs, the products added straight into their owners
-                absorbed = np.zeros(n)
-                self._lib.slswf_laser_runs(*runs, i0, i1, native.address(gx), native.address(cum), self.a,
-                                           native.address(absorbed), n, native.address(sums))
+                absorbed = np.zeros(runs.n)
+                self._lib.slswf_laser_runs(*runs.args, i0, i1, native.address(gx), native.address(cum), self.a,
+                                           native.address(absorbed), runs.n, runs.sums_address)
         else:
-            sums = _run_sums(run_rows, run_j0, run_j1, i0, i1, gx, cum)
-            absorbed = self.a * np.bincount(who[run_rows[i0]:run_rows[i1]], weights=sums, minlength=n)  # float if no run
+            sums = _run_sums(runs.row_runs, runs.j0, runs.j1, i0, i1, gx, cum)
+            absorbed = self.a * np.bincount(runs.owner[runs.row_runs[i0]:runs.row_runs[i1]], weights=sums, minlength=runs.n)  # float if no run
         lit = float(sums.sum())  # numpy's pairwise sum on every path: the transmitted power to the bit
         total = float(gx.sum()) * float(cum[-1])
         if rows is not None:
@@ -119,22 +130,20 @@ class SurfaceExposure:
             gap = 0.0
         return absorbed, gap, (1.0 - self.a) * lit
 
-    def _scratch(self, n: int) -> tuple[np.ndarray, np.ndarray]:
-        """Zeroed accumulators of n particles for slswf_laser_runs_at (which leaves them zeroed)."""
-        if self._acc is None or len(self._acc[0]) != n:
-            self._acc = (np.zeros(n), np.zeros(n, dtype=np.uint8))
-        return self._acc
-
-    def _runs_of(self, rows: np.ndarray) -> tuple:
-        """The runs of the particles in `rows` (row starts, columns, owners as positions in `rows`),
-        kept while the rank holds the same particles."""
+    def _runs(self, rows: np.ndarray | None) -> _Runs:
+        """The runs of every particle (rows None), or of the particles in `rows` (row starts,
+        columns, owners as positions in `rows`), kept while the rank holds the same particles."""
+        if rows is None:
+            if self._all is None:
+                self._all = _Runs(self.row_runs, self.run_j0, self.run_j1, self.run_owner, self.n, self._lib)
+            return self._all
         if self._rank is None or self._rank[0] is not rows:
             where = np.full(self.n, -1, dtype=np.int64)
             where[rows] = np.arange(len(rows))
             mine = where[self.run_owner] >= 0
-            self._rank = (rows, np.searchsorted(self.run_ix[mine], np.arange(self.owner.shape[0] + 1)).astype(np.int64), self.run_j0[mine],
-                          self.run_j1[mine], where[self.run_owner[mine]])
-        return self._rank[1:]
+            row_runs = np.searchsorted(self.run_ix[mine], np.arange(self.owner.shape[0] + 1)).astype(np.int64)
+            self._rank = (rows, _Runs(row_runs, self.run_j0[mine], self.run_j1[mine], where[self.run_owner[mine]], len(rows), self._lib))
+        return self._rank[1]
 
 
 def rank_share(rows: np.ndarray, n: int) -> float:
@@ -231,6 +240,7 @@ class LaserSource:
         self.path = BeamPath(s.laser)
         self.power, self.radius = s.laser.power, s.laser.radius
         self.reach = REACH * s.laser.radius
+        self._x_centres, self._y_centres = (np.arange(self.nx) + 0.5) * self.h, (np.arange(self.ny) + 0.5) * self.h
         self.transmitted = self.reflected = self.outside = 0.0
 
     def rescan(self, xyz: np.ndarray) -> None:
@@ -247,11 +257,20 @@ class LaserSource:
         bx, by = self.path.point(t)
         i0, i1 = max(0, int((bx - self.reach) / self.h)), min(self.nx, int(math.ceil((bx + self.reach) / self.h)))
         j0, j1 = max(0, int((by - self.reach) / self.h)), min(self.ny, int(math.ceil((by + self.reach) / self.h)))
-        dx = (np.arange(i0, i1) + 0.5) * self.h - bx
-        dy = (np.arange(j0, j1) + 0.5) * self.h - by
-        # the Gaussian is separable: two short exp() rows
-        gx = gaussian_flux(dx**2, self.power, self.radius) * self.h**2
-        gy = np.exp(-2.0 * dy**2 / self.radius**2)
+        # the flux q0(r) = 2P/(pi r_l^2) exp(-2 r^2/r_l^2) (eq. 12; r_l the 1/e^2 radius) is separable:
+        # two short exp() rows, from the pixel centres (i + 0.5) h made once, computed in place
+        gx = self._x_centres[i0:i1] - bx
+        gx *= gx
+        gx *= -2.0
+        gx /= self.radius**2
+        np.exp(gx, out=gx)
+        gx *= 2.0 * self.power / (math.pi * self.radius**2)
+        gx *= self.h**2
+        gy = self._y_centres[j0:j1] - by
+        gy *= gy
+        gy *= -2.0
+        gy /= self.radius**2
+        np.exp(gy, out=gy)
         return (i0, i1, j0, j1), gx, gy
 
     def absorbed(self, t0: float, t1: float, t_mid: float, rows: np.ndarray | None = None,
