@@ -6,7 +6,7 @@ run's SEGMENTS segments and slswf's preparation and analysis left out), from eac
 log.lammps. Efficiency = t_1 / (2 t_2). On this 2-core machine two ranks take both cores, so other
 load on the machine lowers it, and by much: an MPI rank waiting for the other spins, so a rank
 that shares its core with anything stalls both. The repeats show the spread; quote one run's figures
-as one run's.
+as one run's. `efficiency_fastest` takes the fastest repeat of each (other load only adds time).
 
     python benchmarks/ranks.py [SIZES ...] [--repeats K]   (default 100000, 3 repeats)"""
 from __future__ import annotations
@@ -65,11 +65,14 @@ def main(argv=None):
         ms = step_times(lengthened(s, SEGMENTS), b, OUT / f"ranks-{n}", a.repeats)
         t1, t2 = statistics.median(ms[1]), statistics.median(ms[2])
         each = [x / (2 * y) for x, y in zip(ms[1], ms[2])]
+        best1, best2 = min(ms[1]), min(ms[2])
         rows.append({"particles": b.n, "repeats": a.repeats, "step_ms_1_rank": t1, "step_ms_2_ranks": t2, "speedup": t1 / t2,
-                     "efficiency": t1 / (2 * t2), "efficiency_min": min(each), "efficiency_max": max(each)})
+                     "efficiency": t1 / (2 * t2), "efficiency_min": min(each), "efficiency_max": max(each),
+                     "efficiency_fastest": best1 / (2 * best2)})
         echo(table(rows[-1:], list(rows[-1])))
-    echo("thermal step on 1 and 2 MPI ranks (steady state; medians of interleaved repeats, efficiency of the medians and "
-         "the lowest and highest of the repeats' own)")
+    echo("thermal step on 1 and 2 MPI ranks (steady state; medians of interleaved repeats, efficiency of the medians, "
+         "the lowest and highest of the repeats' own, and of the fastest run on each: the machine's other load only ever "
+         "adds time, so the fastest runs are the nearest to what the code itself costs)")
     echo(table(rows, list(rows[0])))
 
 

@@ -9,16 +9,20 @@ import json
 import math
 import os
 import shutil
+import signal
 import sys
 import tempfile
+import threading
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Iterator
 
 import numpy as np
 from scipy.spatial import cKDTree
 
 from .casefolder import atomic_write, copy_file
-from .core.errors import SceneError
+from .core.errors import Interrupted, SceneError
 from .core.geometry import Grid, ray_cast
 from .core.packing import radial_distribution
 from .core.text import fmt
@@ -235,6 +239,39 @@ def new_work_folder(cache: Path | None = None) -> Path:
     except OSError as e:
         raise SceneError("SLSWF_CACHE", f"cannot write the bed cache {root}: {e.strerror}; set SLSWF_CACHE to a folder "
                                         "you may write to") from None
+
+
+@contextmanager
+def work_folder(cache: Path | None = None) -> Iterator[Path]:
+    """new_work_folder, removed again unless the bed made in it was moved into the cache: on an
+    error, a Ctrl-C, or SIGTERM (a batch system's time limit, `kill`), which raises Interrupted
+    while the folder exists where the program has not taken SIGTERM itself (its default kills the
+    process and would leave the folder behind, megabytes at a large bed)."""
+    work = new_work_folder(cache)
+    try:
+        with _sigterm_raises():
+            yield work
+    finally:
+        if work.exists():  # not renamed into the cache: the making failed or stopped
+            shutil.rmtree(work, ignore_errors=True)
+
+
+@contextmanager
+def _sigterm_raises() -> Iterator[None]:
+    """SIGTERM raises Interrupted here, where it would kill the process (its default handler, on the
+    main thread: only there can Python take signals); elsewhere it is left as it is."""
+    if threading.current_thread() is not threading.main_thread() or signal.getsignal(signal.SIGTERM) is not signal.SIG_DFL:
+        yield
+        return
+
+    def stop(signum, frame):
+        raise Interrupted("stopped by SIGTERM while a bed was being made; nothing of it was kept: run again to make it")
+
+    signal.signal(signal.SIGTERM, stop)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, signal.SIG_DFL)
 
 
 def checksum(path: Path) -> str:

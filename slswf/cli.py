@@ -27,7 +27,7 @@ def _fail(e: SceneError) -> None:
 
 def _prepare(scene_path, overrides, progress: bool = False, engine: str = "lammps"):
     """Scene, model and time step, or exit 2 naming the field (bad input, an unstable step, an
-    effect the engine cannot run)."""
+    effect the engine cannot run); exit 1 if a signal stopped the bed's making."""
     from . import case
 
     s = _load(scene_path, overrides)
@@ -35,6 +35,9 @@ def _prepare(scene_path, overrides, progress: bool = False, engine: str = "lammp
         model, ts = case.prepare(s, progress=progress, engine=engine)
     except SceneError as e:
         _fail(e)
+    except Interrupted as e:  # SIGTERM while the bed was made: nothing of it kept
+        click.echo(f"stopped: {e}", err=True)
+        sys.exit(1)
     return s, model, ts
 
 

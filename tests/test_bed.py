@@ -500,3 +500,30 @@ def test_a_bed_is_not_settled_under_mpi(tmp_path, monkeypatch):
     monkeypatch.setenv("PMI_SIZE", "2")
     monkeypatch.setenv("PMI_RANK", "1")
     assert build(s, cache=tmp_path / "cache").folder == b.folder  # cached: read under MPI too
+
+
+def test_sigterm_while_a_bed_is_made_leaves_nothing_behind(tmp_path):
+    """SIGTERM (a batch system's time limit, `kill`) during a bed's making: the process stops with
+    exit 1 and says so, and the cache holds no work folder (its default action killed the process
+    and left `bed-XXXX/`, 3.4 MB at 40 000 particles: found by an adversarial run). The bed is
+    large enough (about 13 000 particles, seconds) to be killed while it is made."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    cache = tmp_path / "cache"
+    env = dict(os.environ, SLSWF_CACHE=str(cache))
+    proc = subprocess.Popen([sys.executable, "-m", "slswf.cli", "check", "--set", "bed.length=6e-3", "--set", "bed.width=4e-3",
+                             "--set", "bed.max_particles=100000"], env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 120
+    while not list(cache.glob("beds/bed-*")) and proc.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.02)
+    assert list(cache.glob("beds/bed-*")), "the bed's work folder never appeared"
+    time.sleep(0.5)  # into the making (the deposition, or LAMMPS' settle)
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 1, err
+    assert "stopped by SIGTERM while a bed was being made" in err and "Traceback" not in err, err
+    assert not list((cache / "beds").iterdir())  # neither a work folder nor a bed

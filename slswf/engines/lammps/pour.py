@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import math
 import os
-import shutil
 import time
 from pathlib import Path
 
@@ -63,13 +62,8 @@ def build(scene: Scene, progress: bool = False, cache: Path | None = None) -> be
         raise SceneError("bed", f"a bed is settled in one process, and this one is rank {mpi_rank()} of {world_size()} "
                                 "under MPI: build it first without mpiexec (`slswf check` with the same scene and --set "
                                 "options builds and caches it); cases under mpiexec then read it from the cache")
-    work = bed_mod.new_work_folder(cache)
-    try:
-        info = pour(scene, work, progress)
-        return bed_mod.store(scene, work, info, cache)
-    except BaseException:
-        shutil.rmtree(work, ignore_errors=True)
-        raise
+    with bed_mod.work_folder(cache) as work:  # removed unless stored (an error, Ctrl-C, SIGTERM)
+        return bed_mod.store(scene, work, pour(scene, work, progress), cache)
 
 
 def initial_positions(scene: Scene, radii: np.ndarray, rng: np.random.Generator) -> tuple[np.ndarray, float]:

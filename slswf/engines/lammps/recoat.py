@@ -136,19 +136,15 @@ def spread(scene: Scene, previous: bed_mod.BedData, xyz: np.ndarray, layer: int,
             return bed_mod.load(folder)
         except bed_mod.CorruptBed:
             shutil.rmtree(folder, ignore_errors=True)
-    work = bed_mod.new_work_folder(cache)
-    try:
+    with bed_mod.work_folder(cache) as work:  # removed unless renamed into the cache (an error, Ctrl-C, SIGTERM)
         info = _spread(scene, previous, xyz, held, top, layer, work)
         info["data_sha256"] = bed_mod.checksum(work / "bed.data")
         (work / "bed.json").write_text(json.dumps(info, indent=2))
         try:
             work.rename(folder)
-        except OSError:  # another process finished first
-            shutil.rmtree(work, ignore_errors=True)
-        return bed_mod.load(folder)
-    except BaseException:
-        shutil.rmtree(work, ignore_errors=True)
-        raise
+        except OSError:  # another process finished first: the folder is removed on leaving
+            pass
+    return bed_mod.load(folder)
 
 
 def _spread(scene: Scene, previous: bed_mod.BedData, xyz: np.ndarray, held: np.ndarray, top: float, layer: int,
