@@ -174,7 +174,7 @@ def merge(out: Path, scene: Scene, stages: list[dict], engine: str, wall: float,
     fused_t = case.particles["time_fused_s"].to_numpy()
     series = pd.concat(series)
     series["fused_particles"] = [int((fused_t <= t + 1e-12).sum()) for t in series["time_s"]]
-    series["fused_area_m2"] = [case.stamps.area(fused_t <= t + 1e-12) for t in series["time_s"]]
+    series["fused_area_m2"] = case.stamps.areas_by(fused_t, [float(t) + 1e-12 for t in series["time_s"]])
     atomic_write(out / "timeseries.csv", series.to_csv(index=False, float_format="%.10g"))
     atomic_write(out / "tracks.csv", case.tracks.to_csv(index=False, float_format="%.10g"))
     pk, t_pk = case.peak()

@@ -337,7 +337,7 @@ def test_ray_cast_sees_the_highest_sphere_over_each_pixel_across_chunks_and_ties
     np.testing.assert_array_equal(ray_cast(grid, off, np.r_[r, 50e-6], 1).ravel(), expected)
 
 
-def test_disc_stamps_give_the_union_area_of_any_subset_the_owners_and_the_surface():
+def test_disc_stamps_give_the_union_area_of_any_subset_and_by_time_the_owners_and_the_surface():
     from slswf.core.geometry import DiscStamps, Grid, disc_union_area
 
     rng = np.random.default_rng(3)
@@ -353,6 +353,12 @@ def test_disc_stamps_give_the_union_area_of_any_subset_the_owners_and_the_surfac
         assert stamps.area(chosen) == disc_union_area(grid, xyz[chosen], r[chosen])
         np.testing.assert_array_equal(stamps.mask(chosen).ravel(), inside[:, chosen].any(axis=1))
         assert sorted(stamps.pixels(chosen)) == sorted(stamps.pixel[chosen[stamps.particle]])
+    # the areas fused by each time, in one pass: those of `area` at each threshold, to the bit
+    times = np.where(rng.random(300) < 0.2, np.nan, rng.uniform(0.0, 1.0, 300))  # NaN: never fused
+    at = sorted([-1.0, 0.0, *np.sort(times[np.isfinite(times)])[::17], 0.5, 1.0, 2.0])
+    got = stamps.areas_by(times, at)
+    assert [float(a).hex() for a in got] == [float(stamps.area(times <= t)).hex() for t in at]
+    assert got[0] == 0.0 and got[-1] == stamps.area(np.isfinite(times)) and np.all(np.diff(got) >= 0)
     from slswf.core.geometry import ray_cast
 
     np.testing.assert_array_equal(stamps.owner(), ray_cast(grid, xyz, r))

@@ -156,6 +156,17 @@ class DiscStamps:
             count = int(len(s) > 0) + int(np.count_nonzero(s[1:] != s[:-1]))
         return float(count) * self.grid.h**2
 
+    def areas_by(self, times: np.ndarray, at: np.ndarray) -> np.ndarray:
+        """For each threshold in `at`: `area` of the particles whose `times` are at or below it (NaN:
+        never), for all thresholds in one pass over the pixels: each pixel takes the earliest time
+        of the discs over it, and the areas are counts of pixels at or below each threshold (a pass
+        over every particle's pixels per threshold was a third of a case's analysis). The same
+        pixels as `area`, so the same numbers to the bit."""
+        first = np.full(self.grid.nx * self.grid.ny, np.inf)
+        np.minimum.at(first, self.pixel, np.where(np.isnan(times), np.inf, times)[self.particle])
+        first = np.sort(first[np.isfinite(first)])
+        return np.searchsorted(first, np.asarray(at, dtype=float), side="right").astype(float) * self.grid.h**2
+
     def _pixel_top(self) -> np.ndarray:
         """The highest point each vertical ray meets (-inf: none), by pixel."""
         if not hasattr(self, "_pixel_top_cache"):
