@@ -6,11 +6,10 @@ from __future__ import annotations
 
 import json
 import math
-import mmap
-import os
 import warnings
 from dataclasses import dataclass
-from io import BytesIO, StringIO
+from io import StringIO
+from itertools import islice
 from functools import cached_property
 from pathlib import Path
 from typing import Callable, Collection, Iterator
@@ -55,53 +54,35 @@ def open_dump(path: Path):
 
 def _dump_blocks(path: Path, need: tuple[str, ...], keep: Callable[[int], bool] | None = None) -> Iterator[tuple[int, pd.DataFrame | None]]:
     """(step, atoms sorted by id) per frame of a LAMMPS text dump holding the columns `need`
-    (any order, any others); (step, None) for the frames `keep` turns down (passed over, not
-    parsed). Each kept frame's atom block goes through pandas' C parser. The file is mapped, not
-    read: a frame is passed over by a search for the next frame's header (a read of its lines one
-    by one took most of the time to pick two frames out of a dump)."""
-    with open(path, "rb") as fh:
-        size = os.fstat(fh.fileno()).st_size
-        if not size:
-            return
-        with mmap.mmap(fh.fileno(), 0, access=mmap.ACCESS_READ) as mm:
-            pos = 0
-            while pos < size:
-                head, pos = _header(mm, pos)
-                if not head[0].startswith("ITEM: TIMESTEP"):
-                    raise ValueError(f"{path}: not a LAMMPS text dump (expected 'ITEM: TIMESTEP', read {head[0].strip()[:40]!r})")
-                try:  # TIMESTEP, step, NUMBER OF ATOMS, n, BOX BOUNDS and its 3 lines, ATOMS id type ...
-                    step, n, columns = int(head[1]), int(head[3]), head[8].split()[2:]
-                except (IndexError, ValueError):
-                    raise ValueError(f"{path}: a frame header is cut short (a truncated file?)") from None
-                end = mm.find(b"ITEM: TIMESTEP", pos)
-                end = size if end < 0 else end
-                block, pos = mm[pos:end], end
-                if keep is not None and not keep(step):
-                    if block.count(b"\n") != n:
-                        raise ValueError(f"{path}: frame at step {step} is cut short (a truncated file?)")
-                    yield step, None
-                    continue
-                data = pd.read_csv(BytesIO(block), sep=r"\s+", header=None, names=columns, engine="c") if n else pd.DataFrame(columns=columns)
-                missing = [c for c in need if c not in columns]
-                if missing:
-                    raise ValueError(f"{path}: frame at step {step} has no column {missing[0]!r} (columns: {' '.join(columns)})")
-                if len(data) != n or data[list(need)].isna().to_numpy().any():
-                    raise ValueError(f"{path}: frame at step {step} has {len(data)} atoms of {n} or missing values (a truncated file?)")
-                yield step, data.sort_values("id", kind="stable")
-
-
-def _header(mm: mmap.mmap, pos: int) -> tuple[list[str], int]:
-    """The 9 lines of a dump frame's header from `pos` (fewer at the end of the file), and where
-    its atom lines start."""
-    lines = []
-    for _ in range(9):
-        if pos >= len(mm):
-            break
-        end = mm.find(b"\n", pos)
-        end = len(mm) if end < 0 else end
-        lines.append(mm[pos:end].decode(errors="replace"))
-        pos = end + 1
-    return lines, pos
+    (any order, any others); (step, None) for the frames `keep` turns down (read past, not
+    parsed). Each kept frame's atom block goes through pandas' C parser."""
+    with open(path) as fh:
+        while True:
+            line = fh.readline()
+            if not line:
+                return
+            if not line.startswith("ITEM: TIMESTEP"):
+                raise ValueError(f"{path}: not a LAMMPS text dump (expected 'ITEM: TIMESTEP', read {line.strip()[:40]!r})")
+            step = int(fh.readline())
+            fh.readline()  # ITEM: NUMBER OF ATOMS
+            n = int(fh.readline())
+            fh.readline()  # ITEM: BOX BOUNDS ...
+            for _ in range(3):
+                fh.readline()
+            columns = fh.readline().split()[2:]  # ITEM: ATOMS id type ...
+            if keep is not None and not keep(step):
+                if sum(1 for _ in islice(fh, n)) != n:
+                    raise ValueError(f"{path}: frame at step {step} is cut short (a truncated file?)")
+                yield step, None
+                continue
+            block = "".join(islice(fh, n))
+            data = pd.read_csv(StringIO(block), sep=r"\s+", header=None, names=columns, engine="c") if n else pd.DataFrame(columns=columns)
+            missing = [c for c in need if c not in columns]
+            if missing:
+                raise ValueError(f"{path}: frame at step {step} has no column {missing[0]!r} (columns: {' '.join(columns)})")
+            if len(data) != n or data[list(need)].isna().to_numpy().any():
+                raise ValueError(f"{path}: frame at step {step} has {len(data)} atoms of {n} or missing values (a truncated file?)")
+            yield step, data.sort_values("id", kind="stable")
 
 
 def read_dump(path: Path, dt: float, steps: Collection[int] | None = None) -> list[Frame]:

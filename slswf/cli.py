@@ -25,6 +25,12 @@ def _fail(e: SceneError) -> None:
     sys.exit(2)
 
 
+def _stopped(e: Interrupted) -> None:
+    """A signal stopped the command (SIGTERM while a bed was made: nothing of it kept): exit 1."""
+    click.echo(f"stopped: {e}", err=True)
+    sys.exit(1)
+
+
 def _prepare(scene_path, overrides, progress: bool = False, engine: str = "lammps"):
     """Scene, model and time step, or exit 2 naming the field (bad input, an unstable step, an
     effect the engine cannot run); exit 1 if a signal stopped the bed's making."""
@@ -35,9 +41,8 @@ def _prepare(scene_path, overrides, progress: bool = False, engine: str = "lammp
         model, ts = case.prepare(s, progress=progress, engine=engine)
     except SceneError as e:
         _fail(e)
-    except Interrupted as e:  # SIGTERM while the bed was made: nothing of it kept
-        click.echo(f"stopped: {e}", err=True)
-        sys.exit(1)
+    except Interrupted as e:  # SIGTERM while the bed was made
+        _stopped(e)
     return s, model, ts
 
 
@@ -206,6 +211,8 @@ def converge(scene, vary, out, overrides, quiet):
         table = conv.run(scene, list(overrides), key, values, out, progress=not quiet)
     except SceneError as e:
         _fail(e)
+    except Interrupted as e:
+        _stopped(e)
     click.echo(table.to_string(index=False))
     click.echo(f"\n{out / 'converge.csv'}; {out / 'error_vs_cost.png'}")
 
@@ -284,6 +291,8 @@ def compare(scene, engines, out, overrides, quiet):
         table = cmp.run(s, names, out, progress=not quiet)
     except SceneError as e:
         _fail(e)
+    except Interrupted as e:
+        _stopped(e)
     click.echo(table.drop(columns=["error"]).to_string(index=False))
     click.echo(f"\n{out / 'compare.csv'}; {out / 'compare.png'}")
     sys.exit(0 if (table["status"] == "ok").all() else 1)

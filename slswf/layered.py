@@ -27,7 +27,7 @@ from .analysis import Case
 from .casefolder import (SUMMARY, atomic_write, claim, exclusive, failed_summary, merge_summary, remove_layer_folders, remove_ours,
                          write_json)
 from .core.csvtext import csv_text
-from .core.errors import SceneError
+from .core.errors import Interrupted, SceneError
 from .core.figures import save
 from .core.geometry import touching_pairs
 from .core.paths import check_path
@@ -100,6 +100,8 @@ def run(scene: Scene, out: Path, *, run_case: Callable[..., dict], prepare: Call
                     fresh = np.full(current.n - len(parts), scene.bed.temperature)
                     temperature = np.r_[parts["final_temperature_K"].to_numpy(), fresh]
                     prepared = prepare(s_k, bed=current, progress=progress, initial_temperature=temperature, engine=engine)
+                except Interrupted:  # a signal (SIGTERM while the layer was spread): a stop, not a failure
+                    raise
                 except Exception as e:
                     failed = failed_summary(f"layer {k}: spreading or preparing it: {type(e).__name__}: {e}", engine=engine, layers=stages)
                     write_json(out / SUMMARY, failed)

@@ -149,6 +149,8 @@ def _run_one(scene_dict: dict, bed_folder: str, out: str, skip_figures: frozense
         scene = scene_mod.from_dict(scene_dict)
         bed = bed_mod.load(Path(bed_folder))
         return case.run(scene, Path(out), bed=bed, skip_figures=skip_figures)
+    except Interrupted:  # a signal: the case wrote its own folder (with a checkpoint); the sweep stops (_run)
+        raise
     except Exception as e:  # any failure is this case's record; the sweep goes on
         summary = failed_summary(str(e) if isinstance(e, SceneError) else f"{type(e).__name__}: {e}")
         write_json(Path(out) / "summary.json", summary)

@@ -527,3 +527,38 @@ def test_sigterm_while_a_bed_is_made_leaves_nothing_behind(tmp_path):
     assert proc.returncode == 1, err
     assert "stopped by SIGTERM while a bed was being made" in err and "Traceback" not in err, err
     assert not list((cache / "beds").iterdir())  # neither a work folder nor a bed
+
+
+def test_sigterm_in_a_work_folder_raises_and_says_whether_the_bed_was_kept(tmp_path, monkeypatch):
+    """In-process, where SIGTERM has its default action: while the bed is made, Interrupted and the
+    folder removed; once it was moved into the cache, Interrupted that says so (the bed kept); after
+    the work, SIGTERM's default action is back. A second SIGTERM during the removal is ignored."""
+    import os
+    import signal
+
+    from slswf.core.errors import Interrupted
+
+    assert signal.getsignal(signal.SIGTERM) is signal.SIG_DFL
+    with pytest.raises(Interrupted, match="nothing of it was kept"):
+        with bed_mod.work_folder(tmp_path) as work:
+            (work / "bed.data").write_text("part of a bed")
+            os.kill(os.getpid(), signal.SIGTERM)
+    assert not work.exists() and signal.getsignal(signal.SIGTERM) is signal.SIG_DFL
+    with pytest.raises(Interrupted, match="it is in the cache"):
+        with bed_mod.work_folder(tmp_path) as work:
+            work.rename(tmp_path / "stored")
+            os.kill(os.getpid(), signal.SIGTERM)
+    assert (tmp_path / "stored").is_dir() and signal.getsignal(signal.SIGTERM) is signal.SIG_DFL
+    removing = []
+    real = bed_mod.shutil.rmtree
+
+    def rmtree(path, **kw):  # a SIGTERM while the folder is removed: ignored, the removal finishes
+        removing.append(signal.getsignal(signal.SIGTERM))
+        os.kill(os.getpid(), signal.SIGTERM)
+        real(path, **kw)
+
+    monkeypatch.setattr(bed_mod.shutil, "rmtree", rmtree)
+    with pytest.raises(RuntimeError, match="a failed making"):
+        with bed_mod.work_folder(tmp_path) as work:
+            raise RuntimeError("a failed making")
+    assert removing == [signal.SIG_IGN] and not work.exists() and signal.getsignal(signal.SIGTERM) is signal.SIG_DFL

@@ -20,7 +20,8 @@ class RunError(RuntimeError):
 
 class Interrupted(RunError):
     """A run asked to stop by a signal (SIGUSR1, SIGTERM): its case folder is written (failed with a
-    checkpoint to continue from, or finished), and the caller should stop too."""
+    checkpoint to continue from, or finished), and the caller should stop too. Also SIGTERM while
+    a bed is made (`folder` None): nothing of the bed is kept in the cache."""
 
     def __init__(self, message: str, folder=None):
         super().__init__(message)

@@ -40,11 +40,8 @@ class _Runs:
     new megabyte array each step cost its page faults) and checks no array again."""
 
     def __init__(self, row_runs: np.ndarray, j0: np.ndarray, j1: np.ndarray, owner: np.ndarray, n: int, lib):
-        columns = int(j1.max()) if len(j1) else 0
-        if max(n, columns) >= 2**31:
-            raise ValueError(f"{n} particles, {columns} pixel columns: the exposure's runs hold them as int32")
         self.row_runs = np.ascontiguousarray(row_runs, dtype=np.int64)
-        self.j0, self.j1, self.owner = (np.ascontiguousarray(x, dtype=np.int32) for x in (j0, j1, owner))
+        self.j0, self.j1, self.owner = (np.ascontiguousarray(x, dtype=np.int32) for x in (j0, j1, owner))  # no copy if int32
         self.n = n
         if lib is None:
             return
@@ -73,7 +70,10 @@ class SurfaceExposure:
         j1[np.r_[ix[1:] != ix[:-1], True]] = ny  # a row's last run ends at the row's end
         who = owner[ix, j0]
         lit = who >= 0
-        self.run_ix, self.run_j0, self.run_j1, self.run_owner = (np.ascontiguousarray(a[lit], dtype=np.int64) for a in (ix, j0, j1, who))
+        if max(n, nx, ny) >= 2**31:
+            raise ValueError(f"{n} particles on {nx} x {ny} pixels: the exposure's runs hold them as int32")
+        # int32, as the C kernels take them (their pass streams through memory: 12 bytes a run, not 24)
+        self.run_ix, self.run_j0, self.run_j1, self.run_owner = (np.ascontiguousarray(a[lit], dtype=np.int32) for a in (ix, j0, j1, who))
         # runs of row i: row_runs[i]:row_runs[i + 1]
         self.row_runs = np.searchsorted(self.run_ix, np.arange(nx + 1)).astype(np.int64)
         self._lib = native.kernels()
@@ -142,7 +142,8 @@ class SurfaceExposure:
             where[rows] = np.arange(len(rows))
             mine = where[self.run_owner] >= 0
             row_runs = np.searchsorted(self.run_ix[mine], np.arange(self.owner.shape[0] + 1)).astype(np.int64)
-            self._rank = (rows, _Runs(row_runs, self.run_j0[mine], self.run_j1[mine], where[self.run_owner[mine]], len(rows), self._lib))
+            self._rank = (rows, _Runs(row_runs, self.run_j0[mine], self.run_j1[mine], where[self.run_owner[mine]].astype(np.int32),
+                                      len(rows), self._lib))
         return self._rank[1]
 
 
