@@ -36,8 +36,8 @@ class _Runs:
     """A set of runs (all of the map's, or a rank's): row starts (int64: row_runs[i]:row_runs[i + 1]
     are row i's), first and end columns and owners (int32, as the C kernels take them: their pass
     streams through memory, and 12 bytes a run take less time than 24), with the kernels'
-    arguments and buffers made once: a step's split then allocates nothing of the runs' size (a
-    new megabyte array each step cost its page faults) and checks no array again."""
+    arguments and buffers made once: a step's split then allocates nothing of the runs' size and
+    checks no array again."""
 
     def __init__(self, row_runs: np.ndarray, j0: np.ndarray, j1: np.ndarray, owner: np.ndarray, n: int, lib):
         self.row_runs = np.ascontiguousarray(row_runs, dtype=np.int64)
