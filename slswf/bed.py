@@ -9,10 +9,8 @@ import json
 import math
 import os
 import shutil
-import signal
 import sys
 import tempfile
-import threading
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -25,6 +23,7 @@ from .casefolder import atomic_write, copy_file
 from .core.errors import Interrupted, SceneError
 from .core.geometry import Grid, ray_cast
 from .core.packing import radial_distribution
+from .core.signals import sigterm_raises
 from .core.text import fmt
 from .scene import Scene
 
@@ -245,57 +244,27 @@ def new_work_folder(cache: Path | None = None) -> Path:
 def work_folder(cache: Path | None = None) -> Iterator[Path]:
     """new_work_folder, removed again unless the bed made in it was moved into the cache: on an
     error, a Ctrl-C, or SIGTERM (a batch system's time limit, `kill`), which raises Interrupted
-    while the folder is made and used, where the program has not taken SIGTERM itself (its default
-    kills the process and left the folder behind, megabytes at a large bed). A second SIGTERM
-    while the folder is removed is ignored."""
+    while the folder is made and used, where SIGTERM would kill the process (its default action,
+    which left the folder behind, megabytes at a large bed). A SIGTERM whose exception was lost
+    (raised in a finalizer) stops the making at its end; a second one while the folder is removed
+    is ignored."""
     made: list[Path] = []
-    try:
-        with _sigterm_raises(made):
+
+    def message() -> str:
+        if made and not made[0].exists():  # moved into the cache: the bed is whole
+            return "stopped by SIGTERM just after a bed was made; it is in the cache, and the next run uses it"
+        return "stopped by SIGTERM while a bed was being made; nothing of it was kept: run again to make it"
+
+    with sigterm_raises(message) as term:
+        try:
             made.append(new_work_folder(cache))
             yield made[0]
-    finally:
-        if made and made[0].exists():  # not moved into the cache: the making failed or stopped
-            with _sigterm_ignored():
+            if term.received:  # its exception was raised where Python ignores it
+                raise Interrupted(message())
+        finally:
+            term.ignore()  # a second SIGTERM while the folder is removed: ignored
+            if made and made[0].exists():  # not moved into the cache: the making failed or stopped
                 shutil.rmtree(made[0], ignore_errors=True)
-
-
-def _sigterm_default() -> bool:
-    """SIGTERM would kill this process (its default action), and Python can take it here (the main
-    thread)."""
-    return threading.current_thread() is threading.main_thread() and signal.getsignal(signal.SIGTERM) is signal.SIG_DFL
-
-
-@contextmanager
-def _sigterm_raises(made: list[Path]) -> Iterator[None]:
-    """SIGTERM raises Interrupted here, where it would kill the process; elsewhere it is left as it
-    is. `made`: the work folder once made (the message says whether the bed was already cached)."""
-    if not _sigterm_default():
-        yield
-        return
-
-    def stop(signum, frame):
-        if made and not made[0].exists():  # moved into the cache: the bed is whole
-            raise Interrupted("stopped by SIGTERM just after a bed was made; it is in the cache, and the next run uses it")
-        raise Interrupted("stopped by SIGTERM while a bed was being made; nothing of it was kept: run again to make it")
-
-    signal.signal(signal.SIGTERM, stop)
-    try:
-        yield
-    finally:
-        signal.signal(signal.SIGTERM, signal.SIG_DFL)
-
-
-@contextmanager
-def _sigterm_ignored() -> Iterator[None]:
-    """SIGTERM ignored here, where it would kill the process (a removal cut short leaves a part)."""
-    if not _sigterm_default():
-        yield
-        return
-    signal.signal(signal.SIGTERM, signal.SIG_IGN)
-    try:
-        yield
-    finally:
-        signal.signal(signal.SIGTERM, signal.SIG_DFL)
 
 
 def checksum(path: Path) -> str:

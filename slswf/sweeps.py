@@ -26,6 +26,7 @@ from . import report, sweep_report
 from .analysis import Case
 from .casefolder import atomic_write, claim, exclusive, failed_summary, read_summary, write_json
 from .core.errors import Interrupted, SceneError
+from .core.signals import sigterm_raises
 from .core.progress import bar as progress_bar
 from .core.paths import check_path
 from .effects import REGISTRY
@@ -158,13 +159,17 @@ def _run_one(scene_dict: dict, bed_folder: str, out: str, skip_figures: frozense
 
 
 def _run_in_worker(scene_dict: dict, bed_folder: str, out: str, skip_figures: frozenset[str] = frozenset()) -> dict:
-    """_run_one in a sweep's worker: within the case Ctrl-C interrupts it as in the sweep's own
-    process; idle again, the worker ignores it (_warm_worker)."""
+    """_run_one in a sweep's worker: within the case Ctrl-C interrupts it and SIGTERM stops it as in
+    the sweep's own process (the case's run checkpoints and stops; before it, Interrupted); idle
+    again, the worker ignores both (_warm_worker), and the pool's shutdown ends it."""
     signal.signal(signal.SIGINT, signal.default_int_handler)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
     try:
-        return _run_one(scene_dict, bed_folder, out, skip_figures)
+        with sigterm_raises(lambda: "stopped by SIGTERM before or after the case's run: run the sweep again"):
+            return _run_one(scene_dict, bed_folder, out, skip_figures)
     finally:
         signal.signal(signal.SIGINT, signal.SIG_IGN)
+        signal.signal(signal.SIGTERM, signal.SIG_IGN)
 
 
 def _draw_missing_figures(folder: Path, scene: scene_mod.Scene, skip: frozenset[str]) -> None:
@@ -222,27 +227,32 @@ def _run(out: Path, points: list[Point], scenes: list[scene_mod.Scene], jobs: in
             bar.update(1)
         bar.close()
         return _table_and_figures(out, points, scenes)
-    with _workers_without_the_main_script(), ProcessPoolExecutor(max_workers=jobs, mp_context=get_context("spawn"),
-                                                                 initializer=_warm_worker) as pool:
+    # SIGTERM (a time limit, `kill`, the process group stopped as one) stops the sweep as Ctrl-C
+    # does: by its default action the sweep's process died and left its workers running on
+    stop = "stopped by SIGTERM: the running cases write their checkpoints and stop"
+    with sigterm_raises(lambda: stop) as term, _workers_without_the_main_script(), \
+            ProcessPoolExecutor(max_workers=jobs, mp_context=get_context("spawn"), initializer=_warm_worker) as pool:
         try:
             for _ in range(jobs):  # start every worker now: their imports (2 s each) overlap making the bed below
                 pool.submit(_ready)
             beds, todo = _beds_and_folders(out, scenes, pending, progress)
+            if term.received:  # a SIGTERM whose exception was lost (raised in a finalizer while a bed was made)
+                raise Interrupted(stop)
             bar = progress_bar(len(points), "sweep", "case", enabled=progress, initial=len(points) - len(todo))
             futs = {pool.submit(_run_in_worker, s.to_dict(), str(beds[bed_mod.bed_key(s)].folder), str(folder), skip): folder
                     for p, s, folder in todo}
             for fut in as_completed(futs):
                 try:
                     fut.result()
-                except Interrupted:  # a signal: the case wrote its folder; stop the sweep (a rerun continues)
-                    pool.shutdown(wait=True, cancel_futures=True)
+                except Interrupted:  # a signal: the case wrote its folder; stop the sweep below (a rerun continues)
                     raise
                 except Exception as e:  # a crashed worker still leaves a failed record
                     write_json(futs[fut] / "summary.json", failed_summary(f"{type(e).__name__}: {e}"))
                 bar.update(1)
             bar.close()
             return _table_and_figures(out, points, scenes, pool)
-        except KeyboardInterrupt:  # the sweep's own, or one a worker's case sent back
+        except (KeyboardInterrupt, Interrupted):  # Ctrl-C (the sweep's own, or one a worker's case sent back), SIGTERM
+            term.ignore()  # a second SIGTERM, as a second Ctrl-C, while the workers stop
             with _no_second_interrupt():  # the terminal's Ctrl-C reaches every process: it comes more than once
                 _stop_workers(pool)
                 pool.shutdown(wait=True)
@@ -278,9 +288,10 @@ def _no_second_interrupt() -> Iterator[None]:
 
 
 def _stop_workers(pool: ProcessPoolExecutor) -> None:
-    """Ctrl-C in the sweep: no further case starts, and each worker gets SIGTERM, on which a case
-    that is running writes a checkpoint at its next output and stops (a rerun goes on from it) and
-    an idle worker exits. The pool's exit then waits for them."""
+    """Ctrl-C or SIGTERM in the sweep: no further case starts, and each worker gets SIGTERM, on
+    which a case that is running writes a checkpoint at its next output and stops (a rerun goes on
+    from it); an idle worker ignores it. The pool's shutdown then ends them, once their cases have
+    stopped."""
     procs = list((getattr(pool, "_processes", None) or {}).values())  # no public list; gone after shutdown
     pool.shutdown(wait=False, cancel_futures=True)
     for proc in procs:
@@ -290,10 +301,13 @@ def _stop_workers(pool: ProcessPoolExecutor) -> None:
 
 def _warm_worker() -> None:
     """A sweep worker's start: the imports a case needs (slswf, matplotlib, scipy, LAMMPS' module),
-    done while the parent pours the bed rather than after it. An idle worker ignores Ctrl-C: the
-    sweep's process takes it and stops the pool (a worker waiting for work would die of it with
-    a traceback on the terminal)."""
+    done while the parent pours the bed rather than after it. An idle worker ignores Ctrl-C and
+    SIGTERM: the sweep's process takes them and stops the pool, whose shutdown ends the worker (a
+    worker waiting for work would die of Ctrl-C with a traceback on the terminal, and one killed
+    by SIGTERM broke the pool, whose shutdown then waited for ever on a worker still sending its
+    stopped case's result)."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
     preload_lammps()  # slswf, matplotlib and scipy came with this module's imports
 
 

@@ -529,6 +529,7 @@ def test_sigterm_while_a_bed_is_made_leaves_nothing_behind(tmp_path):
     assert not list((cache / "beds").iterdir())  # neither a work folder nor a bed
 
 
+@pytest.mark.filterwarnings("ignore::pytest.PytestUnraisableExceptionWarning")  # the exception lost in __del__, on purpose
 def test_sigterm_in_a_work_folder_raises_and_says_whether_the_bed_was_kept(tmp_path, monkeypatch):
     """In-process, where SIGTERM has its default action: while the bed is made, Interrupted and the
     folder removed; once it was moved into the cache, Interrupted that says so (the bed kept); after
@@ -549,6 +550,17 @@ def test_sigterm_in_a_work_folder_raises_and_says_whether_the_bed_was_kept(tmp_p
             work.rename(tmp_path / "stored")
             os.kill(os.getpid(), signal.SIGTERM)
     assert (tmp_path / "stored").is_dir() and signal.getsignal(signal.SIGTERM) is signal.SIG_DFL
+
+    class Finalised:  # LAMMPS' object is closed in its __del__: an exception raised there is lost
+        def __del__(self):
+            os.kill(os.getpid(), signal.SIGTERM)
+
+    with pytest.raises(Interrupted, match="nothing of it was kept"):  # the stop is not lost: raised at the end
+        with bed_mod.work_folder(tmp_path) as work:
+            obj = Finalised()
+            del obj
+            (work / "bed.data").write_text("made on after the lost exception")
+    assert not work.exists()
     removing = []
     real = bed_mod.shutil.rmtree
 

@@ -195,23 +195,40 @@ def test_a_parallel_sweeps_workers_start_before_its_bed_is_made(tmp_path, monkey
     from concurrent.futures import ProcessPoolExecutor
     with ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn"), initializer=sweep_mod._warm_worker) as pool:
         assert pool.submit(signal.getsignal, signal.SIGINT).result() == signal.SIG_IGN
+        assert pool.submit(signal.getsignal, signal.SIGTERM).result() == signal.SIG_IGN
 
 
-def test_a_case_in_a_worker_takes_ctrl_c_again(tmp_path, monkeypatch):
-    """Within a case a worker takes Ctrl-C (KeyboardInterrupt) as the sweep's own process does;
-    after it, idle, it ignores it again."""
+def test_a_case_in_a_worker_takes_ctrl_c_and_sigterm_again(tmp_path, monkeypatch):
+    """Within a case a worker takes Ctrl-C (KeyboardInterrupt) as the sweep's own process does,
+    and SIGTERM raises Interrupted (the case's run records it itself); after it, idle, it ignores
+    both again (the pool's shutdown ends it)."""
+    import os
     import signal
 
+    from slswf.core.errors import Interrupted
+
     during = []
-    monkeypatch.setattr(sweep_mod.case, "run", lambda *a, **k: during.append(signal.getsignal(signal.SIGINT)) or {"status": "ok"})
+
+    def run(*a, **k):
+        during.append(signal.getsignal(signal.SIGINT))
+        if len(during) == 2:
+            os.kill(os.getpid(), signal.SIGTERM)
+        return {"status": "ok"}
+
+    monkeypatch.setattr(sweep_mod.case, "run", run)
     monkeypatch.setattr(sweep_mod.bed_mod, "load", lambda folder: None)
-    old = signal.getsignal(signal.SIGINT)
+    old = signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)
     try:
         monkeypatch.setattr(sweep_mod.scene_mod, "from_dict", lambda d: None)
         assert sweep_mod._run_in_worker({}, str(tmp_path), str(tmp_path / "case")) == {"status": "ok"}
         assert during == [signal.default_int_handler] and signal.getsignal(signal.SIGINT) == signal.SIG_IGN
+        assert signal.getsignal(signal.SIGTERM) == signal.SIG_IGN
+        with pytest.raises(Interrupted, match="stopped by SIGTERM"):  # SIGTERM outside the case's own run
+            sweep_mod._run_in_worker({}, str(tmp_path), str(tmp_path / "case"))
+        assert signal.getsignal(signal.SIGTERM) == signal.SIG_IGN and not (tmp_path / "case" / "summary.json").exists()
     finally:
-        signal.signal(signal.SIGINT, old)
+        signal.signal(signal.SIGINT, old[0])
+        signal.signal(signal.SIGTERM, old[1])  # (ignored SIGTERM would be inherited by every later test's subprocess)
 
 
 @pytest.mark.slow
@@ -245,3 +262,39 @@ def test_ctrl_c_stops_a_parallel_sweep(tmp_path):
     while (alive := subprocess.run(["pgrep", "-g", str(proc.pid)], capture_output=True, text=True).stdout.split()) and time.time() - t2 < 10:
         time.sleep(0.1)
     assert not alive, f"processes left in the sweep's group: {alive}"
+
+
+@pytest.mark.slow
+def test_sigterm_stops_a_parallel_sweep_and_its_workers(tmp_path):
+    """SIGTERM to a two-process sweep's own process (a time limit, `kill`): as Ctrl-C, no further
+    case starts, the running ones write their checkpoints and stop, the command exits 1 saying so,
+    and no worker is left (by SIGTERM's default action the sweep died and its workers ran on, found
+    by an adversarial run); the same command then finishes every case."""
+    import os
+    import shutil
+    import signal
+    import subprocess
+    import sys
+    import time
+    from pathlib import Path
+
+    slswf = shutil.which("slswf", path=str(Path(sys.executable).parent)) or "slswf"
+    base = [b for b in BASE if not b.startswith("numerics.cooldown")] + ["numerics.cooldown=0.05"]  # cases of several s
+    args = [slswf, "sweep", "--quiet", "--jobs", "2", "--out", str(tmp_path), "--power", "2,3,4", "--speed", "1",
+            *sum((["--set", b] for b in base), [])]
+    proc = subprocess.Popen(args, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, start_new_session=True)
+    t0 = time.time()
+    while time.time() - t0 < 300 and not list(tmp_path.glob("*/log.lammps")):
+        time.sleep(0.05)
+    time.sleep(1.0)  # both workers in a LAMMPS run
+    proc.send_signal(signal.SIGTERM)  # the sweep's own process only
+    _, err = proc.communicate(timeout=120)
+    err = err.decode()
+    assert proc.returncode == 1 and "sweep stopped by a signal" in err and "Traceback" not in err, err[-2000:]
+    t2 = time.time()
+    while (alive := subprocess.run(["pgrep", "-g", str(proc.pid)], capture_output=True, text=True).stdout.split()) and time.time() - t2 < 10:
+        time.sleep(0.1)
+    assert not alive, f"processes left in the sweep's group: {alive}"
+    res = subprocess.run(args, capture_output=True, text=True, timeout=600)
+    assert res.returncode == 0, res.stderr[-2000:]
+    assert (pd.read_csv(tmp_path / "sweep.csv")["status"] == "ok").all()

@@ -1,0 +1,53 @@
+"""SIGTERM where it would kill the process: a batch system's time limit, `kill`, or a sweep's
+process group stopped as one. Python takes signals only in the main thread, and only where
+SIGTERM still has its default action does slswf take it: a program (or a case's own
+checkpointing, `engines.checkpoint.stop_signals`) that handles SIGTERM itself keeps its handler."""
+from __future__ import annotations
+
+import signal
+import threading
+from contextlib import contextmanager
+from typing import Callable, Iterator
+
+from .errors import Interrupted
+
+
+def sigterm_is_default() -> bool:
+    """SIGTERM would kill this process here (its default action, on the main thread)."""
+    return threading.current_thread() is threading.main_thread() and signal.getsignal(signal.SIGTERM) is signal.SIG_DFL
+
+
+class Sigterm:
+    """What sigterm_raises holds: the signals received, and a switch to ignore further ones."""
+
+    def __init__(self, owned: bool):
+        self.received: list[int] = []
+        self.owned = owned  # the handler is sigterm_raises' (SIGTERM had its default action)
+
+    def ignore(self) -> None:
+        """From now on until the block's end, SIGTERM is ignored (work that must finish once begun,
+        such as removing a folder)."""
+        if self.owned:
+            signal.signal(signal.SIGTERM, signal.SIG_IGN)
+
+
+@contextmanager
+def sigterm_raises(message: Callable[[], str]) -> Iterator[Sigterm]:
+    """SIGTERM raises Interrupted(message()) here, where it would kill the process (elsewhere it is
+    left as it is); the default action is back after the block. The Sigterm yielded lists the
+    signals received: an exception raised where Python ignores it (in a finalizer, `__del__`) is
+    lost, and the caller raises again where it can."""
+    term = Sigterm(sigterm_is_default())
+    if not term.owned:
+        yield term
+        return
+
+    def stop(signum, frame):
+        term.received.append(signum)
+        raise Interrupted(message())
+
+    signal.signal(signal.SIGTERM, stop)
+    try:
+        yield term
+    finally:
+        signal.signal(signal.SIGTERM, signal.SIG_DFL)
