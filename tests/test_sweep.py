@@ -231,37 +231,55 @@ def test_a_case_in_a_worker_takes_ctrl_c_and_sigterm_again(tmp_path, monkeypatch
         signal.signal(signal.SIGTERM, old[1])  # (ignored SIGTERM would be inherited by every later test's subprocess)
 
 
-@pytest.mark.slow
-def test_ctrl_c_stops_a_parallel_sweep(tmp_path):
-    """Ctrl-C (SIGINT to the terminal's process group) on a two-process sweep: no further case
-    starts, the running ones stop, and the command exits promptly, no worker left behind."""
-    import os
+def _parallel_sweep_running(out, power: str, speed: str):
+    """(the command's arguments, its process): a two-process sweep of cases of several seconds,
+    started in a session of its own and let run until both workers are in a LAMMPS run."""
     import shutil
-    import signal
     import subprocess
     import sys
     import time
     from pathlib import Path
 
     slswf = shutil.which("slswf", path=str(Path(sys.executable).parent)) or "slswf"
-    base = [b for b in BASE if not b.startswith("numerics.cooldown")] + ["numerics.cooldown=0.05"]  # cases of several s
-    args = [slswf, "sweep", "--quiet", "--jobs", "2", "--out", str(tmp_path), "--power", "2,3,4,5", "--speed", "0.5,1",
+    base = [b for b in BASE if not b.startswith("numerics.cooldown")] + ["numerics.cooldown=0.05"]
+    args = [slswf, "sweep", "--quiet", "--jobs", "2", "--out", str(out), "--power", power, "--speed", speed,
             *sum((["--set", b] for b in base), [])]
     proc = subprocess.Popen(args, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, start_new_session=True)
     t0 = time.time()
-    while time.time() - t0 < 300 and not list(tmp_path.glob("*/log.lammps")):
+    while time.time() - t0 < 300 and not list(out.glob("*/log.lammps")):
         time.sleep(0.05)
     time.sleep(1.0)  # both workers in a LAMMPS run
+    return args, proc
+
+
+def _assert_no_process_left(proc) -> None:
+    """Nothing left in the stopped sweep's process group (multiprocessing's resource tracker exits
+    a moment after the sweep)."""
+    import subprocess
+    import time
+
+    t0 = time.time()
+    while (alive := subprocess.run(["pgrep", "-g", str(proc.pid)], capture_output=True, text=True).stdout.split()) and time.time() - t0 < 10:
+        time.sleep(0.1)
+    assert not alive, f"processes left in the sweep's group: {alive}"
+
+
+@pytest.mark.slow
+def test_ctrl_c_stops_a_parallel_sweep(tmp_path):
+    """Ctrl-C (SIGINT to the terminal's process group) on a two-process sweep: no further case
+    starts, the running ones stop, and the command exits promptly, no worker left behind."""
+    import os
+    import signal
+    import time
+
+    _, proc = _parallel_sweep_running(tmp_path, "2,3,4,5", "0.5,1")
     os.killpg(proc.pid, signal.SIGINT)
     t1 = time.time()
     _, err = proc.communicate(timeout=120)
     assert proc.returncode != 0 and time.time() - t1 < 60, err.decode()[-2000:]
     assert "Traceback" not in err.decode(), err.decode()[-2000:]
     assert len(list(tmp_path.glob("*/summary.json"))) < 8
-    t2 = time.time()  # multiprocessing's resource tracker exits a moment after the sweep
-    while (alive := subprocess.run(["pgrep", "-g", str(proc.pid)], capture_output=True, text=True).stdout.split()) and time.time() - t2 < 10:
-        time.sleep(0.1)
-    assert not alive, f"processes left in the sweep's group: {alive}"
+    _assert_no_process_left(proc)
 
 
 @pytest.mark.slow
@@ -270,31 +288,15 @@ def test_sigterm_stops_a_parallel_sweep_and_its_workers(tmp_path):
     case starts, the running ones write their checkpoints and stop, the command exits 1 saying so,
     and no worker is left (by SIGTERM's default action the sweep died and its workers ran on, found
     by an adversarial run); the same command then finishes every case."""
-    import os
-    import shutil
     import signal
     import subprocess
-    import sys
-    import time
-    from pathlib import Path
 
-    slswf = shutil.which("slswf", path=str(Path(sys.executable).parent)) or "slswf"
-    base = [b for b in BASE if not b.startswith("numerics.cooldown")] + ["numerics.cooldown=0.05"]  # cases of several s
-    args = [slswf, "sweep", "--quiet", "--jobs", "2", "--out", str(tmp_path), "--power", "2,3,4", "--speed", "1",
-            *sum((["--set", b] for b in base), [])]
-    proc = subprocess.Popen(args, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, start_new_session=True)
-    t0 = time.time()
-    while time.time() - t0 < 300 and not list(tmp_path.glob("*/log.lammps")):
-        time.sleep(0.05)
-    time.sleep(1.0)  # both workers in a LAMMPS run
+    args, proc = _parallel_sweep_running(tmp_path, "2,3,4", "1")
     proc.send_signal(signal.SIGTERM)  # the sweep's own process only
     _, err = proc.communicate(timeout=120)
     err = err.decode()
     assert proc.returncode == 1 and "sweep stopped by a signal" in err and "Traceback" not in err, err[-2000:]
-    t2 = time.time()
-    while (alive := subprocess.run(["pgrep", "-g", str(proc.pid)], capture_output=True, text=True).stdout.split()) and time.time() - t2 < 10:
-        time.sleep(0.1)
-    assert not alive, f"processes left in the sweep's group: {alive}"
+    _assert_no_process_left(proc)
     res = subprocess.run(args, capture_output=True, text=True, timeout=600)
     assert res.returncode == 0, res.stderr[-2000:]
     assert (pd.read_csv(tmp_path / "sweep.csv")["status"] == "ok").all()
