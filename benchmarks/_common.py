@@ -38,6 +38,23 @@ def lattice_bed(n_target: int, r: float = 50e-6, layers: int = 5, density: float
     return b, side * d
 
 
+def run_copy_under_mpiexec(prepared: Path, into: Path, ranks: int, script: list[str], after: tuple[str, ...] = ()) -> None:
+    """Run a fresh copy of the case folder `prepared` (its summary.json left out) in `into` as
+    `mpiexec -n ranks python *script into *after`; RuntimeError with the end of its stderr if it
+    fails."""
+    import shutil
+    import subprocess
+
+    from slswf.engines import mpiexec_path
+
+    shutil.rmtree(into, ignore_errors=True)
+    shutil.copytree(prepared, into)
+    (into / "summary.json").unlink()
+    proc = subprocess.run([str(mpiexec_path()), "-n", str(ranks), sys.executable, *script, str(into), *after], capture_output=True, text=True)
+    if proc.returncode != 0:
+        raise RuntimeError(proc.stderr[-2000:])
+
+
 def table(rows: list[dict], cols: list[str]) -> str:
     import pandas as pd
 

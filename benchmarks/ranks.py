@@ -15,10 +15,8 @@ import argparse
 import json
 import shutil
 import statistics
-import subprocess
-import sys
 
-from _common import OUT, echo, loop_ms_per_step, table
+from _common import OUT, echo, loop_ms_per_step, run_copy_under_mpiexec, table
 from conduction_matvec import SEGMENTS, lengthened
 from slswf import case
 from slswf.engines import mpiexec_path
@@ -37,13 +35,7 @@ def step_times(s, b, folder, repeats: int) -> dict[int, list[float]]:
         summ = case.run(s, one, bed=b, prepared=prepared)
         assert summ["status"] == "ok", summ["error"]
         out[1].append(loop_ms_per_step(one))
-        shutil.rmtree(folder, ignore_errors=True)
-        shutil.copytree(one, folder)
-        (folder / "summary.json").unlink()
-        proc = subprocess.run([str(mpiexec_path()), "-n", "2", sys.executable, "-m", "slswf.hpc.task", str(folder)],
-                              capture_output=True, text=True)
-        if proc.returncode != 0:
-            raise RuntimeError(proc.stderr[-2000:])
+        run_copy_under_mpiexec(one, folder, 2, ["-m", "slswf.hpc.task"])
         got = json.loads((folder / "summary.json").read_text())
         assert got["status"] == "ok" and got["ranks"] == 2, got
         out[2].append(loop_ms_per_step(folder))

@@ -16,12 +16,10 @@ import argparse
 import json
 import shutil
 import statistics
-import subprocess
-import sys
 from pathlib import Path
 
 import pandas as pd
-from _common import OUT, echo, table
+from _common import OUT, echo, run_copy_under_mpiexec, table
 from conduction_matvec import SEGMENTS, lengthened
 from slswf import case
 from slswf.engines import mpiexec_path
@@ -32,13 +30,7 @@ RUNNER = Path(__file__).resolve().parent / "_step_parts_task.py"
 
 def measure(prepared: Path, ranks: int, empty: bool, into: Path) -> list[dict[str, float]]:
     """Each rank's per-step medians (ms) of one run of the prepared case folder on `ranks` ranks."""
-    shutil.rmtree(into, ignore_errors=True)
-    shutil.copytree(prepared, into)
-    (into / "summary.json").unlink()
-    cmd = [str(mpiexec_path()), "-n", str(ranks), sys.executable, str(RUNNER), str(into), str(into / "parts")]
-    proc = subprocess.run(cmd + (["--empty"] if empty else []), capture_output=True, text=True)
-    if proc.returncode != 0:
-        raise RuntimeError(proc.stderr[-2000:])
+    run_copy_under_mpiexec(prepared, into, ranks, [str(RUNNER)], (str(into / "parts"), *(["--empty"] if empty else [])))
     return [json.loads((into / f"parts.{r}.json").read_text()) for r in range(ranks)]
 
 
