@@ -297,12 +297,12 @@ class Case:
         # it lacks from the full frames (a folder without the record)
         records = {r.step: r for r in self.melt_records}
         n = len(self.particles)
-        steps = [round(float(x) / self.dt) for x in self.ledger["time_s"]]  # the output of each ledger row
+        times = [float(x) for x in self.ledger["time_s"]]
+        steps = [round(t / self.dt) for t in times]  # the output of each ledger row
         full = {f.step: f for f in self.frames} if any(s not in records for s in steps) else {}
         t_fused = self.particles["time_fused_s"].to_numpy()
         frozen = not any(e.moves_atoms for e in self.effects)  # every frame at the final positions
         # fused so far at each output: at any step up to it (NaN, never fused, compares False)
-        times = [float(x) for x in self.ledger["time_s"]]
         fused_areas = self.stamps.areas_by(t_fused, [t + 1e-12 for t in times])
         rows = []
         for i, (step, (_, led)) in enumerate(zip(steps, self.ledger.iterrows())):

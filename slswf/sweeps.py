@@ -163,7 +163,7 @@ def _run_in_worker(scene_dict: dict, bed_folder: str, out: str, skip_figures: fr
     the sweep's own process (the case's run checkpoints and stops; before it, Interrupted); idle
     again, the worker ignores both (_warm_worker), and the pool's shutdown ends it."""
     signal.signal(signal.SIGINT, signal.default_int_handler)
-    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)  # from the idle worker's SIG_IGN: sigterm_raises takes only the default
     try:
         with sigterm_raises(lambda: "stopped by SIGTERM before or after the case's run: run the sweep again"):
             return _run_one(scene_dict, bed_folder, out, skip_figures)

@@ -40,9 +40,7 @@ class _Runs:
     checks no array again."""
 
     def __init__(self, row_runs: np.ndarray, j0: np.ndarray, j1: np.ndarray, owner: np.ndarray, n: int, lib):
-        self.row_runs = np.ascontiguousarray(row_runs, dtype=np.int64)
-        self.j0, self.j1, self.owner = (np.ascontiguousarray(x, dtype=np.int32) for x in (j0, j1, owner))  # no copy if int32
-        self.n = n
+        self.row_runs, self.j0, self.j1, self.owner, self.n = row_runs, j0, j1, owner, n
         if lib is None:
             return
         self.args = [native.address(self.row_runs, np.int64)] + [native.address(x, np.int32) for x in (self.j0, self.j1, self.owner)]
@@ -72,7 +70,7 @@ class SurfaceExposure:
         lit = who >= 0
         if max(n, nx, ny) >= 2**31:
             raise ValueError(f"{n} particles on {nx} x {ny} pixels: the exposure's runs hold them as int32")
-        # int32, as the C kernels take them (their pass streams through memory: 12 bytes a run, not 24)
+        # int32, as the C kernels take them (see _Runs)
         self.run_ix, self.run_j0, self.run_j1, self.run_owner = (np.ascontiguousarray(a[lit], dtype=np.int32) for a in (ix, j0, j1, who))
         # runs of row i: row_runs[i]:row_runs[i + 1]
         self.row_runs = np.searchsorted(self.run_ix, np.arange(nx + 1)).astype(np.int64)
