@@ -13,10 +13,15 @@ if [ ! -s /etc/munge/munge.key ]; then
 fi
 mkdir -p /run/munge && chown munge:munge /run/munge && chmod 755 /run/munge
 pgrep -x munged >/dev/null || runuser -u munge -- /usr/sbin/munged
+# slurmctld and slurmd authenticate through munge: wait until a credential round-trips.
+for _ in $(seq 1 20); do munge -n 2>/dev/null | unmunge >/dev/null 2>&1 && break; sleep 0.5; done
 host=$(hostname -s)
 getent hosts "$host" >/dev/null || echo "127.0.0.1 $host" >> /etc/hosts
 mkdir -p "$DIR/state" "$DIR/spool" "$DIR/log" /etc/slurm
-node=$(slurmd -C | head -1)
+# The hardware line without RealMemory, and config_overrides below: a node whose hardware reads
+# lower at registration than in its configuration is otherwise refused (state INVAL, "Low
+# RealMemory"), and the tests ask for no memory.
+node=$(slurmd -C | sed -n '1s/ RealMemory=[0-9]*//p')
 cat > /etc/slurm/slurm.conf <<CONF
 ClusterName=slswf
 SlurmctldHost=$host(127.0.0.1)
@@ -32,6 +37,7 @@ JobCompType=jobcomp/filetxt
 JobCompLoc=$DIR/log/jobcomp.txt
 MpiDefault=none
 ReturnToService=2
+SlurmdParameters=config_overrides
 MinJobAge=3600
 SchedulerParameters=batch_sched_delay=0,sched_min_interval=0,kill_invalid_depend
 StateSaveLocation=$DIR/state
@@ -43,14 +49,39 @@ SlurmdLogFile=$DIR/log/slurmd.log
 $node NodeAddr=127.0.0.1 State=UNKNOWN
 PartitionName=debug Nodes=$host Default=YES MaxTime=INFINITE State=UP
 CONF
-pgrep -x slurmctld >/dev/null || slurmctld
-pgrep -x slurmd >/dev/null || slurmd
-for _ in $(seq 1 60); do
-  if sinfo -h -o "%T" 2>/dev/null | grep -qE "idle|mixed|allocated"; then
-    echo "slurm up: $(sinfo -h -o '%P %D %T %c')"
-    exit 0
-  fi
-  sleep 0.5
+
+# `|| true`: while slurmctld is still starting, sinfo fails, and under pipefail that would end the script.
+node_state() { sinfo -h -N -o "%T" 2>/dev/null | head -1 || true; }
+report() {
+  echo "slurm did not come up; see $DIR/log" >&2
+  echo "--- sinfo -R; scontrol show node" >&2
+  sinfo -R >&2 2>&1 || true
+  scontrol show node >&2 2>&1 || true
+  echo "--- munge: $(munge -n 2>&1 | unmunge 2>&1 | head -1)" >&2
+  echo "--- processes: $(pgrep -a -f 'slurmctld|slurmd|munged' | tr '\n' ';')" >&2
+  for f in slurmctld slurmd; do echo "--- $DIR/log/$f.log (tail)" >&2; tail -n 25 "$DIR/log/$f.log" >&2 2>/dev/null || true; done
+}
+# Up to three starts of about 30 s each: a daemon that died is started again, and a node that
+# came up DOWN, DRAINED or INVAL (not responding yet, or a first registration refused) is resumed.
+for attempt in 1 2 3; do
+  pgrep -x slurmctld >/dev/null || slurmctld || echo "slurmctld exited with $?" >&2
+  pgrep -x slurmd >/dev/null || slurmd || echo "slurmd exited with $?" >&2
+  for i in $(seq 1 60); do
+    state=$(node_state)
+    if echo "$state" | grep -qE "^(idle|mixed|allocated)"; then
+      echo "slurm up: $(sinfo -h -o '%P %D %T %c')"
+      exit 0
+    fi
+    if [ $((i % 10)) -eq 0 ] && echo "$state" | grep -qiE "down|drain|fail|inval"; then
+      scontrol update nodename="$host" state=resume 2>/dev/null || true
+    fi
+    sleep 0.5
+  done
+  echo "slurm not up after start $attempt (node state: ${state:-none})" >&2
+  [ "$attempt" -eq 3 ] && break
+  echo "starting it again" >&2
+  bash "$(dirname "$0")/slurm-down.sh"
+  sleep 1
 done
-echo "slurm did not come up; see $DIR/log" >&2
+report
 exit 1
