@@ -8,11 +8,11 @@ import json
 import math
 import warnings
 from dataclasses import dataclass
-from io import StringIO
+from io import BytesIO, StringIO
 from itertools import islice
 from functools import cached_property
 from pathlib import Path
-from typing import Callable, Collection, Iterator
+from typing import BinaryIO, Callable, Collection, Iterator
 
 import numpy as np
 import pandas as pd
@@ -52,37 +52,71 @@ def open_dump(path: Path):
         return mda.Universe(str(path), format="LAMMPSDUMP", additional_columns=["temperature"])
 
 
-def _dump_blocks(path: Path, need: tuple[str, ...], keep: Callable[[int], bool] | None = None) -> Iterator[tuple[int, pd.DataFrame | None]]:
-    """(step, atoms sorted by id) per frame of a LAMMPS text dump holding the columns `need`
-    (any order, any others); (step, None) for the frames `keep` turns down (read past, not
-    parsed). Each kept frame's atom block goes through pandas' C parser."""
-    with open(path) as fh:
-        while True:
+FRAME = ("id", "x", "y", "z", "temperature")  # the columns a full dump frame must hold
+
+
+def _skip_lines(fh: BinaryIO, n: int) -> int:
+    """Read past `n` lines of a binary file; the number of lines there were (fewer at the end of
+    the file; a last line without a newline counts). Newlines are counted in C, in reads of about
+    the lines' size (at most a megabyte): a line at a time in Python was most of the time of
+    reading past the frames of a large bed."""
+    left, partial = n, False
+    while left:
+        at, buf = fh.tell(), fh.read(min(1 << 20, max(1 << 12, 96 * left)))
+        if not buf:
+            left -= partial  # the file ends in a line without its newline: it counts
+            break
+        found = buf.count(b"\n")
+        if found >= left:
+            newlines = np.flatnonzero(np.frombuffer(buf, np.uint8) == ord("\n"))
+            fh.seek(at + int(newlines[left - 1]) + 1)
+            return n
+        left -= found
+        partial = not buf.endswith(b"\n")
+    return n - left
+
+
+def _dump_blocks(path: Path, need: tuple[str, ...], keep: Callable[[int], bool] | None = None, start: int = 0,
+                 limit: int | None = None) -> Iterator[tuple[int, int, pd.DataFrame | None]]:
+    """(step, byte offset of the frame, atoms sorted by id) per frame of a LAMMPS text dump holding
+    the columns `need` (any order, any others), from byte `start` on and at most `limit` frames;
+    (step, offset, None) for the frames `keep` turns down (read past, not parsed). Each kept
+    frame's atom block goes through pandas' C parser."""
+    with open(path, "rb") as fh:
+        fh.seek(start)
+        read = 0
+        while limit is None or read < limit:
+            at = fh.tell()
             line = fh.readline()
             if not line:
                 return
-            if not line.startswith("ITEM: TIMESTEP"):
-                raise ValueError(f"{path}: not a LAMMPS text dump (expected 'ITEM: TIMESTEP', read {line.strip()[:40]!r})")
+            if not line.startswith(b"ITEM: TIMESTEP"):
+                raise ValueError(f"{path}: not a LAMMPS text dump (expected 'ITEM: TIMESTEP', read {line.decode(errors='replace').strip()[:40]!r})")
             step = int(fh.readline())
             fh.readline()  # ITEM: NUMBER OF ATOMS
             n = int(fh.readline())
             fh.readline()  # ITEM: BOX BOUNDS ...
             for _ in range(3):
                 fh.readline()
-            columns = fh.readline().split()[2:]  # ITEM: ATOMS id type ...
+            columns = fh.readline().decode().split()[2:]  # ITEM: ATOMS id type ...
+            read += 1
             if keep is not None and not keep(step):
-                if sum(1 for _ in islice(fh, n)) != n:
+                if _skip_lines(fh, n) != n:
                     raise ValueError(f"{path}: frame at step {step} is cut short (a truncated file?)")
-                yield step, None
+                yield step, at, None
                 continue
-            block = "".join(islice(fh, n))
-            data = pd.read_csv(StringIO(block), sep=r"\s+", header=None, names=columns, engine="c") if n else pd.DataFrame(columns=columns)
+            block = b"".join(islice(fh, n))
+            data = pd.read_csv(BytesIO(block), sep=r"\s+", header=None, names=columns, engine="c") if n else pd.DataFrame(columns=columns)
             missing = [c for c in need if c not in columns]
             if missing:
                 raise ValueError(f"{path}: frame at step {step} has no column {missing[0]!r} (columns: {' '.join(columns)})")
             if len(data) != n or data[list(need)].isna().to_numpy().any():
                 raise ValueError(f"{path}: frame at step {step} has {len(data)} atoms of {n} or missing values (a truncated file?)")
-            yield step, data.sort_values("id", kind="stable")
+            yield step, at, data.sort_values("id", kind="stable")
+
+
+def _frame(step: int, dt: float, d: pd.DataFrame) -> Frame:
+    return Frame(step, step * dt, d["temperature"].to_numpy(float), d[["x", "y", "z"]].to_numpy(float))
 
 
 def read_dump(path: Path, dt: float, steps: Collection[int] | None = None) -> list[Frame]:
@@ -91,13 +125,23 @@ def read_dump(path: Path, dt: float, steps: Collection[int] | None = None) -> li
     (0.12 s against 0.75 s a frame at 1e5 atoms), the same numbers (tested against it);
     `open_dump` gives MDAnalysis' Universe of the same file."""
     keep = None if steps is None else set(steps).__contains__
-    return [Frame(step, step * dt, d["temperature"].to_numpy(float), d[["x", "y", "z"]].to_numpy(float))
-            for step, d in _dump_blocks(path, ("id", "x", "y", "z", "temperature"), keep) if d is not None]
+    return [_frame(step, dt, d) for step, _, d in _dump_blocks(path, FRAME, keep) if d is not None]
+
+
+def dump_index(path: Path) -> list[tuple[int, int]]:
+    """(step, byte offset) of each frame of a LAMMPS text dump, read past without parsing them."""
+    return [(step, at) for step, at, _ in _dump_blocks(path, (), lambda step: False)]
 
 
 def dump_steps(path: Path) -> list[int]:
     """The steps of a LAMMPS text dump's frames, read past without parsing them."""
-    return [step for step, _ in _dump_blocks(path, (), lambda step: False)]
+    return [step for step, _ in dump_index(path)]
+
+
+def read_dump_at(path: Path, dt: float, offset: int) -> Frame:
+    """The one frame of a LAMMPS text dump that starts at byte `offset` (from `dump_index`)."""
+    ((step, _, d),) = _dump_blocks(path, FRAME, start=offset, limit=1)
+    return _frame(step, dt, d)
 
 
 @dataclass
@@ -217,12 +261,12 @@ class Case:
             have = self.frames
             return [min(have, key=lambda f: abs(f.time - t)) for t in times] if have else []
         dump = self.folder / "dump.lammpstrj"
-        steps = dump_steps(dump) if dump.exists() else []
-        if not steps:
+        index = dump_index(dump) if dump.exists() else []
+        if not index:
             return []
-        want = [min(steps, key=lambda s: abs(s * self.dt - t)) for t in times]
-        by_step = {f.step: f for f in read_dump(dump, self.dt, want)}
-        return [by_step[s] for s in want]
+        want = [min(index, key=lambda frame: abs(frame[0] * self.dt - t)) for t in times]
+        read = {at: read_dump_at(dump, self.dt, at) for _, at in dict.fromkeys(want)}  # one pass to find them, a seek to each
+        return [read[at] for _, at in want]
 
     @cached_property
     def melt_records(self) -> list[MeltRecord]:

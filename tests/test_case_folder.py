@@ -2,13 +2,15 @@
 from __future__ import annotations
 
 import json
+from itertools import islice
 
 import numpy as np
 import pandas as pd
 import pytest
 
 from slswf import case
-from slswf.analysis import TIMESERIES_COLUMNS, Case, dump_steps, read_dump, read_melt_record
+from slswf.engines.records import write_dump_frame, write_melt_frame
+from slswf.analysis import TIMESERIES_COLUMNS, Case, _skip_lines, dump_index, dump_steps, read_dump, read_dump_at, read_melt_record
 
 from .conftest import make_scene
 
@@ -114,6 +116,45 @@ def test_dump_reader_refuses_what_is_not_a_whole_dump(tmp_path):
         read_dump(tmp_path / "no_t", 1e-5)
     with pytest.raises(ValueError, match="names particle 2, not one of the bed's 1..1"):
         read_melt_record(tmp_path / "ok", 1e-5, 1)
+
+
+@pytest.mark.parametrize("lines, ask", [(0, 0), (1, 1), (5, 3), (5, 5), (5, 9), (40_000, 39_999), (40_000, 40_000), (40_000, 50_000)])
+@pytest.mark.parametrize("last_newline", [True, False])
+def test_reading_past_lines_counts_them_in_chunks(tmp_path, lines, ask, last_newline):
+    """_skip_lines reads in chunks of up to a megabyte and seeks back to the line after the last
+    one asked for: the same count and position as reading line by line, past chunk boundaries
+    (40 000 lines of ~40 bytes: several chunks) and with a last line that has no newline."""
+    text = "".join(f"{i} 0.123456789 0.987654321 {i * 7 % 13}\n" for i in range(lines))
+    if not last_newline and text:
+        text = text[:-1]
+    (tmp_path / "f").write_text(text)
+    with open(tmp_path / "f", "rb") as fh:
+        got = _skip_lines(fh, ask)
+        rest = fh.read()
+    with open(tmp_path / "f", "rb") as fh:
+        expect = sum(1 for _ in islice(fh, ask))
+        assert got == expect and rest == fh.read()
+
+
+def test_frames_found_by_their_offsets_are_the_frames_read_in_order(tmp_path):
+    """dump_index gives each frame's step and byte offset in one pass; read_dump_at parses the one
+    frame there: the same frames as reading the whole dump, and a frame cut short while it is read
+    past is named."""
+    ids, radius = np.arange(1, 4), np.full(3, 5e-5)
+    rng = np.random.default_rng(3)
+    with open(tmp_path / "d", "w") as fh:
+        for step in (0, 10, 25):
+            write_dump_frame(fh, step, ids[::-1], radius, rng.random((3, 3)), 300 + 100 * rng.random(3))
+    whole = read_dump(tmp_path / "d", 1e-5)
+    index = dump_index(tmp_path / "d")
+    assert [s for s, _ in index] == [0, 10, 25] == dump_steps(tmp_path / "d")
+    for f, (step, at) in zip(whole, index):
+        g = read_dump_at(tmp_path / "d", 1e-5, at)
+        assert g.step == f.step == step and np.array_equal(g.temperature, f.temperature) and np.array_equal(g.xyz, f.xyz)
+    text = (tmp_path / "d").read_text()
+    (tmp_path / "cut").write_text(text[: text.rindex("\n", 0, index[2][1] - 1) + 1])  # the second frame loses its last line
+    with pytest.raises(ValueError, match="step 10 is cut short"):
+        dump_index(tmp_path / "cut")
 
 
 def test_melt_record_reader_refuses_what_is_not_a_whole_record(tmp_path):
@@ -225,7 +266,6 @@ def test_melt_record_keeps_a_particle_that_a_full_frame_rounds_up_to_the_thresho
     """A full frame writes 10 digits: 456.149999999 K reads back as 456.15, at the threshold. The
     record is cut 1e-9 below it, so the two sources count the same particles."""
     from slswf.effects import record_cut, record_threshold
-    from slswf.engines.records import write_dump_frame, write_melt_frame
 
     s = _small()
     th = record_threshold(s)
