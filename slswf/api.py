@@ -270,9 +270,9 @@ class Case:
 
 
 class SweepPlots:
-    """A sweep's comparison figures as matplotlib Figures: max_temperature_vs_time(),
-    melt_pool_vs_time(), fused_regions(), power_speed_map() (more than one grid point),
-    track_overlap_vs_energy_density() (hatched scans)."""
+    """A sweep's comparison figures as matplotlib Figures: temperature_fields() (with dumps),
+    max_temperature_vs_time(), melt_pool_vs_time(), fused_regions(), power_speed_map() (more than
+    one grid point), track_overlap_vs_energy_density() (hatched scans)."""
 
     def __init__(self, sweep: Sweep):
         self._sweep = sweep
@@ -282,6 +282,10 @@ class SweepPlots:
         if name not in drawn:
             raise ValueError(f"this sweep has no {name} (it has {', '.join(Path(n).stem for n in drawn) or 'no finished case'})")
         return drawn[name]
+
+    def temperature_fields(self) -> Figure:
+        """Each case's temperature field from above at mid-scan, on one colour scale."""
+        return self._draw("temperature_fields.png")
 
     def max_temperature_vs_time(self) -> Figure:
         return self._draw("max_temperature_vs_time.png")

@@ -39,7 +39,9 @@ def _hot_contour(ax, case: Case, hot: np.ndarray) -> None:
         ax.contour(hot.T.astype(float), levels=[0.5], colors="cyan", linewidths=0.8, extent=_extent(case), origin="lower")
 
 
-def _top_view(ax, case: Case, temperature: np.ndarray, vmin: float, vmax: float, title: str):
+def top_view(ax, case: Case, temperature: np.ndarray, vmin: float, vmax: float, title: str):
+    """`temperature` seen from above on `ax` (vmin..vmax K, cyan where T >= T_s); the image, for a
+    colour bar."""
     img, hot = _top_image(case, temperature)
     im = ax.imshow(img.T, origin="lower", extent=_extent(case), cmap="inferno", vmin=vmin - 273.15, vmax=vmax - 273.15,
                    interpolation="nearest")
@@ -51,11 +53,22 @@ def _top_view(ax, case: Case, temperature: np.ndarray, vmin: float, vmax: float,
     return im
 
 
+def mid_scan(case: Case) -> float:
+    """Half the beam's scan time (s); half the run without a beam."""
+    return 0.5 * (case.scene.laser.scan_time if case.scene.effects.laser else case.simulated_time)
+
+
+def draw_scan_paths(ax, case: Case) -> None:
+    """The beam's tracks on a top view, white dashed."""
+    for track in case.scene.laser.tracks:
+        p = np.asarray(track) * MM
+        ax.plot(p[:, 0], p[:, 1], "w--", lw=0.6)
+
+
 def draw_temperature_field(case: Case):
     """Top view at mid-scan and at the end of the scan (like the seed paper's Fig. 9); None
     without dumps."""
-    t_scan = case.scene.laser.scan_time if case.scene.effects.laser else case.simulated_time
-    frames = case.frames_near([t_scan / 2, t_scan])
+    frames = case.frames_near([mid_scan(case), 2 * mid_scan(case)])
     if not frames:
         return None
     vmin = case.scene.bed.temperature
@@ -64,10 +77,8 @@ def draw_temperature_field(case: Case):
     fig, axes = (subplots(2, 1, figsize=(7, 5.2), margins=(0.6, 0.2, 0.5, 0.3), gaps=(0.0, 0.75)) if b.width < 0.6 * b.length
                  else subplots(1, 2, figsize=(9, 4.4), margins=(0.6, 0.2, 0.5, 0.4), gaps=(0.75, 0.0)))
     for ax, f in zip(axes, frames):
-        im = _top_view(ax, case, f.temperature, vmin, max(vmax, vmin + 1), f"t = {f.time * 1e3:.2f} ms, max {f.temperature.max() - 273.15:.0f} °C (cyan: T ≥ T_s)")
-        for track in case.scene.laser.tracks:
-            p = np.asarray(track) * MM
-            ax.plot(p[:, 0], p[:, 1], "w--", lw=0.6)
+        im = top_view(ax, case, f.temperature, vmin, max(vmax, vmin + 1), f"t = {f.time * 1e3:.2f} ms, max {f.temperature.max() - 273.15:.0f} °C (cyan: T ≥ T_s)")
+        draw_scan_paths(ax, case)
     fig.colorbar(im, ax=axes, label="temperature (°C)", shrink=0.8)
     return fig
 
@@ -86,7 +97,7 @@ def temperature_movie(case: Case, path: Path, fps: int = 10) -> Path | None:
     beam = BeamPath(case.scene.laser) if case.scene.effects.laser else None
     fig, ax = subplots(figsize=(7, 2.9))
     first = case.frames[0]
-    im = _top_view(ax, case, first.temperature, vmin, vmax, "")
+    im = top_view(ax, case, first.temperature, vmin, vmax, "")
     fig.colorbar(im, ax=ax, label="temperature (°C)", shrink=0.8)
     marker, = ax.plot([], [], "w+", ms=9)
 
@@ -200,9 +211,11 @@ def save_figures(case: Case, ts: pd.DataFrame, skip: frozenset[str] = frozenset(
     output.figures = false)."""
     if not case.scene.output.figures:
         return []
+    drawn = draw(case, ts, skip)
     out = case.folder / "figures"
-    out.mkdir(exist_ok=True)
-    return [save(fig, out / name) for name, fig in draw(case, ts, skip).items()]
+    if drawn:  # a sweep's case may leave every figure to the sweep's own: no empty folder then
+        out.mkdir(exist_ok=True)
+    return [save(fig, out / name) for name, fig in drawn.items()]
 
 
 def case_figures(case: Case, ts: pd.DataFrame, skip: frozenset[str] = frozenset()) -> list[Path]:

@@ -1,4 +1,4 @@
-"""Figures that compare the cases of a sweep at a glance (seed paper Figs. 10, 12, 13)."""
+"""Figures that compare the cases of a sweep at a glance (seed paper Figs. 9, 10, 12, 13)."""
 from __future__ import annotations
 
 from concurrent.futures import Executor
@@ -10,8 +10,9 @@ from matplotlib.patches import Rectangle
 
 from .analysis import Case
 from .casefolder import read_summary
+from .effects import REGISTRY
 from .core.figures import save, subplots
-from .report import draw_fused_region
+from .report import draw_fused_region, draw_scan_paths, mid_scan, top_view
 
 
 def _ok_cases(out: Path, table: pd.DataFrame):
@@ -24,27 +25,32 @@ def _label(r) -> str:
     return f"{r['power_W']:g} W, {r['speed_m_s']:g} m/s"
 
 
-DPI = {"fused_regions.png": 110}
+DPI = {"fused_regions.png": 110, "temperature_fields.png": 110}
 
-# a case's figure -> the sweep's figure that shows its main content for every case (maximum
-# temperature; melt-pool and fused area; fused region): a sweep's cases do not draw these (about
-# 0.15 s each per case, as much as a Table 1 case's engine) unless asked to. What only the case's
-# own show: the mean temperature, when the beam leaves the path, the count of molten particles.
-SHOWN_FOR_EVERY_CASE = {"temperature_vs_time.png": "max_temperature_vs_time.png", "melt_pool_vs_time.png": "melt_pool_vs_time.png",
-                        "fused_region.png": "fused_regions.png"}
+# a case's figure -> the sweep's figure that shows its main content for every case (temperature
+# field at mid-scan; maximum temperature; melt-pool and fused area; fused region): a sweep's cases
+# do not draw these (0.1-0.2 s each per case, as much as a Table 1 case's engine) unless asked to.
+# What only the case's own show: the field at the end of the scan on the case's own colour scale,
+# the mean temperature, when the beam leaves the path, the count of molten particles.
+# The effects add theirs (Effect.sweep_figures; the laser: absorption_vs_depth.png, a curve per case).
+SHOWN_FOR_EVERY_CASE = {"temperature_field.png": "temperature_fields.png", "temperature_vs_time.png": "max_temperature_vs_time.png",
+                        "melt_pool_vs_time.png": "melt_pool_vs_time.png", "fused_region.png": "fused_regions.png",
+                        **{case_fig: sweep_fig for e in REGISTRY.values() for case_fig, sweep_fig in e.sweep_figures.items()}}
 
 
-ALONE = "fused_regions.png"  # a panel per case: about what the sweep's other figures cost together
+# a panel per case: each about what the sweep's other figures cost together (0.4-0.6 s for the
+# default sweep's six cases)
+ALONE = ("temperature_fields.png", "fused_regions.png")
 
 
 def figures(out: Path, table: pd.DataFrame, pool: Executor | None = None) -> list[Path]:
-    """Draw the sweep's figures and save them in out/figures: the fused regions in one worker of
-    `pool` and the others in another, side by side, where a pool is given."""
+    """Draw the sweep's figures and save them in out/figures: each of ALONE and the others as
+    separate jobs of `pool`, side by side, where a pool is given."""
     (out / "figures").mkdir(exist_ok=True)
     if pool is None:
         return save_figures(out, table)
-    alone, rest = pool.submit(save_figures, out, table, only={ALONE}), pool.submit(save_figures, out, table, besides={ALONE})
-    return rest.result() + alone.result()
+    jobs = [pool.submit(save_figures, out, table, only={name}) for name in ALONE] + [pool.submit(save_figures, out, table, besides=set(ALONE))]
+    return [path for job in jobs for path in job.result()]
 
 
 def save_figures(out: Path, table: pd.DataFrame, only: set[str] | None = None, besides: frozenset[str] | set[str] = frozenset()) -> list[Path]:
@@ -53,9 +59,10 @@ def save_figures(out: Path, table: pd.DataFrame, only: set[str] | None = None, b
 
 
 def draw(out: Path, table: pd.DataFrame, only: set[str] | None = None, besides: frozenset[str] | set[str] = frozenset()) -> dict:
-    """The sweep's figures by file name: maximum temperature and melt pool against time, the fused
-    regions, and (for more than one grid point) the power-speed map; only those in `only`, where
-    given, and none in `besides`."""
+    """The sweep's figures by file name: the temperature fields at mid-scan (with dumps), maximum
+    temperature and melt pool against time, the fused regions, the enabled effects' own (the
+    laser's absorption against depth), and (for more than one grid point) the power-speed map;
+    only those in `only`, where given, and none in `besides`."""
 
     def want(name: str) -> bool:
         return (only is None or name in only) and name not in besides
@@ -67,8 +74,17 @@ def draw(out: Path, table: pd.DataFrame, only: set[str] | None = None, besides: 
     if want("max_temperature_vs_time.png") or want("melt_pool_vs_time.png"):
         drawn.update(_time_series(cases))
     drawn = {name: fig for name, fig in drawn.items() if want(name)}
+    if want("temperature_fields.png"):
+        fig = _temperature_fields(cases)
+        if fig is not None:
+            drawn["temperature_fields.png"] = fig
     if want("fused_regions.png"):
         drawn["fused_regions.png"] = _fused_regions(cases)
+    for e in REGISTRY.values():  # the effects' own, from the cases they are enabled in
+        if e.sweep_figures and any(want(name) for name in e.sweep_figures.values()):
+            with_it = [(_label(r), case) for r, case, _, _ in cases if e.name in case.scene.effects.enabled]
+            if with_it:
+                drawn.update({name: fig for name, fig in e.draw_sweep_figures(with_it).items() if want(name)})
     ok = table[table["status"] == "ok"]
     if want("power_speed_map.png"):
         fig = _power_speed_map(ok)
@@ -103,6 +119,25 @@ def _fused_regions(cases: list):
     fig, axes = subplots(n, 1, figsize=(7, 2.3 * n), margins=(0.6, 0.2, 0.5, 0.3), gaps=(0.0, 0.8), squeeze=False)
     for ax, (r, case, _, summary) in zip(axes[:, 0], cases):
         draw_fused_region(case, ax=ax, fused=(summary or {}).get("fused"))
+    return fig
+
+
+def _temperature_fields(cases: list):
+    """The temperature field from above at mid-scan, a panel per case on one colour scale (the bed's
+    temperature to the hottest case's maximum), so that the cases' melt pools compare at a glance
+    (cf. seed paper Fig. 9); cyan: T >= T_s. None where no case has a dump."""
+    shown = [(r, case, frame) for r, case, _, _ in cases for frame in case.frames_near([mid_scan(case)])]
+    if not shown:
+        return None
+    vmin = min(case.scene.bed.temperature for _, case, _ in shown)
+    vmax = max(max(float(f.temperature.max()) for _, _, f in shown), vmin + 1)
+    n = len(shown)
+    fig, axes = subplots(n, 1, figsize=(7, 2.1 * n + 0.3), margins=(0.6, 0.2, 0.5, 0.3), gaps=(0.0, 0.75), squeeze=False)
+    for ax, (r, case, f) in zip(axes[:, 0], shown):
+        im = top_view(ax, case, f.temperature, vmin, vmax,
+                      f"{_label(r)}: t = {f.time * 1e3:.2f} ms, max {f.temperature.max() - 273.15:.0f} °C (cyan: T ≥ T_s)")
+        draw_scan_paths(ax, case)
+    fig.colorbar(im, ax=list(axes[:, 0]), label="temperature (°C)", shrink=0.8)
     return fig
 
 

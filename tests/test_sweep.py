@@ -31,16 +31,44 @@ def test_sweep_table_and_trends(tmp_path):
     assert pk[(5.0, 0.5)] > pk[(2.0, 0.5)] and pk[(5.0, 0.5)] > pk[(5.0, 1.0)]
     assert (table["energy_balance_error"] < 1e-2).all()
     figs = {p.name for p in (tmp_path / "figures").iterdir()}
-    assert figs >= {"max_temperature_vs_time.png", "melt_pool_vs_time.png", "fused_regions.png", "power_speed_map.png"}
+    assert figs == {"temperature_fields.png", "max_temperature_vs_time.png", "melt_pool_vs_time.png", "fused_regions.png",
+                    "absorption_vs_depth.png", "power_speed_map.png"}
     for name, fig in sweep_report.draw(tmp_path, table).items():  # drawn on fixed margins: nothing clipped or overlapping
         labels_inside_and_apart(fig, name)
     folder = tmp_path / table["case_dir"].iloc[0]
-    # a case draws what no sweep figure shows for every case; the sweep's figures show the rest
-    own = {p.name for p in (folder / "figures").iterdir()}
-    assert own == {"temperature_field.png", "absorption_vs_depth.png"}
-    assert {f"figures/{n}" for n in own} == set(pd.read_json(folder / "summary.json", typ="series")["figures"])
-    for name, fig in report.draw(Case(folder), pd.read_csv(folder / "timeseries.csv")).items():  # the case's own figures too
+    # the sweep's figures show every figure of this scene's cases: the cases draw none (and make no
+    # empty figures/ folder)
+    assert not (folder / "figures").exists()
+    assert pd.read_json(folder / "summary.json", typ="series")["figures"] == []
+    for name, fig in report.draw(Case(folder), pd.read_csv(folder / "timeseries.csv")).items():  # the case's own figures, drawn on demand
         labels_inside_and_apart(fig, name)
+
+
+def test_sweep_temperature_fields_share_one_colour_scale_at_mid_scan(tmp_path):
+    """temperature_fields.png: a panel per case, the frame nearest each case's own mid-scan (its
+    speed sets it), one colour bar from the bed's temperature to the hottest case's maximum."""
+    table = run_sweep(tmp_path, power="2,5", speed="0.5,1")
+    fig = sweep_report.draw(tmp_path, table, only={"temperature_fields.png"})["temperature_fields.png"]
+    panels = [ax for ax in fig.axes if ax.images]
+    assert len(panels) == 4
+    hottest = 0.0
+    for ax, (_, r) in zip(panels, table.iterrows()):
+        c = Case(tmp_path / r["case_dir"])
+        (frame,) = c.frames_near([0.5 * c.scene.laser.scan_time])
+        assert f"t = {frame.time * 1e3:.2f} ms" in ax.get_title() and f"{r['power_W']:g} W, {r['speed_m_s']:g} m/s" in ax.get_title()
+        hottest = max(hottest, float(frame.temperature.max()))
+    bed_c = Case(tmp_path / table["case_dir"].iloc[0]).scene.bed.temperature - 273.15
+    assert {ax.images[0].get_clim() for ax in panels} == {(bed_c, hottest - 273.15)}
+
+
+def test_a_sweep_case_keeps_the_figures_no_sweep_figure_shows(tmp_path):
+    """A hatched scan's cross-section of its tracks is a case's own: a sweep's case still draws it."""
+    hatch = ["laser.pattern=hatch", "laser.hatch_region=[[0.1e-3, 0.15e-3], [0.7e-3, 0.35e-3]]", "laser.hatch_spacing=0.2e-3"]
+    points = sweep_mod.grid("3", "1", [])
+    scenes = sweep_mod.resolve(None, [b for b in BASE if not b.startswith("laser.path")] + hatch, points)
+    table = sweep_mod.run(None, tmp_path, points, scenes, jobs=1, progress=False)
+    folder = tmp_path / table["case_dir"].iloc[0]
+    assert {p.name for p in (folder / "figures").iterdir()} == {"tracks_cross_section.png"}
 
 
 def _drawn_tick_labels(ax) -> list:
@@ -121,8 +149,8 @@ def test_parallel_sweep_over_two_processes(tmp_path):
     assert res.exit_code == 0, res.output + res.stderr
     assert (pd.read_csv(tmp_path / "sweep.csv")["status"] == "ok").all()
     # its figures drawn in the two workers, side by side: the same set a one-process sweep draws
-    assert {p.name for p in (tmp_path / "figures").iterdir()} == {"max_temperature_vs_time.png", "melt_pool_vs_time.png",
-                                                                  "fused_regions.png", "power_speed_map.png"}
+    assert {p.name for p in (tmp_path / "figures").iterdir()} == {"temperature_fields.png", "max_temperature_vs_time.png", "melt_pool_vs_time.png",
+                                                                  "fused_regions.png", "absorption_vs_depth.png", "power_speed_map.png"}
     for folder in ("power-2_speed-1", "power-5_speed-1"):  # the cases in the workers leave them out too
         assert not any((tmp_path / folder / "figures" / name).exists() for name in sweep_report.SHOWN_FOR_EVERY_CASE)
 
@@ -133,7 +161,7 @@ def test_a_sweep_asked_for_every_case_figure_draws_them_in_each_case(tmp_path):
     args = ["sweep", "--quiet", "--jobs", "1", "--out", str(tmp_path), "--speed", "1", *sum((["--set", b] for b in BASE), [])]
     assert CliRunner().invoke(main, args + ["--power", "2"]).exit_code == 0
     first = tmp_path / "power-2_speed-1"
-    assert {p.name for p in (first / "figures").iterdir()} == {"temperature_field.png", "absorption_vs_depth.png"}
+    assert not (first / "figures").exists()  # every one of its figures is shown by the sweep's
     log = (first / "log.lammps").stat().st_mtime_ns
     res = CliRunner().invoke(main, args + ["--power", "2,5", "--all-case-figures"])
     assert res.exit_code == 0, res.output + res.stderr

@@ -213,6 +213,9 @@ class Effect:
     moves_atoms: bool = False  # particles move (neighbour lists rebuilt, atoms change ranks)
     outputs: tuple[str, ...] = ()  # files it writes into the case folder (removed before a rerun)
     figure_names: tuple[str, ...] = ()  # the figures draw_figures may draw (files in figures/)
+    # its case figures a sweep's own figure shows for every case (case figure -> sweep figure, drawn
+    # by draw_sweep_figures): a sweep's cases then leave them out, as they do the core's
+    sweep_figures: dict[str, str] = {}
 
     def fragment(self, model: "Model") -> str:
         return ""
@@ -317,4 +320,9 @@ class Effect:
 
     def draw_figures(self, case: "Case", series: "pd.DataFrame") -> dict[str, Any]:
         """Its own figures of a case, by file name in figures/ (matplotlib Figures, not saved)."""
+        return {}
+
+    def draw_sweep_figures(self, cases: "list[tuple[str, Case]]") -> dict[str, Any]:
+        """Its figures of a sweep, by file name in the sweep's figures/ (matplotlib Figures, not
+        saved), from (label, case) of each finished case it is enabled in."""
         return {}

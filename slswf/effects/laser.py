@@ -10,7 +10,7 @@ from scipy.sparse import csr_matrix
 
 from ..core import native
 from ..core.errors import SceneError
-from ..core.figures import subplots
+from ..core.figures import Figure, subplots
 from ..core.fields import Sourced, Spec
 from ..core.geometry import ray_cast, ray_columns
 from ..core.scan import BeamPath
@@ -338,6 +338,24 @@ def absorption_figure(case, depth: np.ndarray, energy: np.ndarray, penetration: 
     return fig
 
 
+def absorption_sweep_figure(cases: list) -> Figure | None:
+    """The sweep's absorption_vs_depth.png: each case's running share of the absorbed energy
+    against depth, with its penetration depth (1 - 1/e) in the legend; None where no case absorbed."""
+    profiles = [(label, case, p) for label, case in cases if (p := absorption_profile(case)) is not None]
+    if not profiles:
+        return None
+    fig, ax = subplots(figsize=(6.5, 4), margins=(0.7, 0.15, 0.5, 0.3))
+    for label, case, (depth, energy, penetration) in profiles:
+        order = np.argsort(depth)
+        ax.plot(depth[order] * 1e6, np.cumsum(energy[order]) / energy.sum(), lw=1, label=f"{label}: penetration {penetration * 1e6:.0f} um")
+    ax.axhline(1.0 - math.exp(-1.0), color="grey", ls=":", lw=0.8, label="1 - 1/e")
+    ax.set(xlabel="depth of the particle centre below the bed surface (um)", ylabel="share of the absorbed energy above this depth",
+           title="absorbed energy against depth, every case")
+    ax.title.set_fontsize(10)
+    ax.legend(fontsize=7)
+    return fig
+
+
 class Rescan:
     """Between segments, on a moving bed: what the beam sees, from the particles' positions now."""
 
@@ -362,6 +380,7 @@ class Laser(Effect):
     name = "laser"
     order = 20
     figure_names = ("absorption_vs_depth.png",)
+    sweep_figures = {"absorption_vs_depth.png": "absorption_vs_depth.png"}  # a curve per case (the case's own adds the histogram)
     default = True
     doc = "moving Gaussian beam absorbed over what each particle sees from above (eq. 11-13)"
     fields = {"material.absorptivity": ABSORPTIVITY, "material.absorption_coefficient": ABSORPTION_COEFFICIENT,
@@ -431,6 +450,10 @@ class Laser(Effect):
     def draw_figures(self, case, series) -> dict:
         profile = absorption_profile(case)
         return {} if profile is None else {"absorption_vs_depth.png": absorption_figure(case, *profile)}
+
+    def draw_sweep_figures(self, cases) -> dict:
+        fig = absorption_sweep_figure(cases)
+        return {} if fig is None else {"absorption_vs_depth.png": fig}
 
     def source(self, model) -> LaserSource:
         """The run's beam, shared by the law and the rescans of a moving bed (one per model)."""
