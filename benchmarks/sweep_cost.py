@@ -1,9 +1,11 @@
 """The README's main command against time: the default sweep (`slswf sweep --power 2,4,5 --speed
 0.5,1`, the built-in Table 1 scene) from an empty bed cache and again with the cache filled, each in
 a fresh process, with the bed's generation time (bed.json) and the six cases' mean engine, analysis
-and figure times (their summary.json `timing`); then one Table 1 case alone (`case.run` with the bed
-cached, best of 3 after a warm-up): analysis + figures against the engine (issue 15's targets: a
-cold sweep under 15 s, analysis + figures at most the engine).
+and figure times (their summary.json `timing`; a sweep's cases leave the figures the sweep's own
+show for every case to those); then one Table 1 case alone (`case.run` with the bed cached, best of
+3 after a warm-up, its four figures drawn): analysis + figures against the engine, for the sweep's
+cases and for the case alone (issue 15's targets: a cold sweep under 15 s, analysis + figures at
+most the engine).
 
     python benchmarks/sweep_cost.py [--repeats K] [--baseline DIR]
 
@@ -100,6 +102,7 @@ def main(argv=None):
     rows = []
     for name, runs in got.items():
         row = {"tree": name, **{k: statistics.median(r[k] for r in runs) for k in runs[0]}}
+        row["cases_analysis_figures_over_engine"] = (row["cases_analysis_s"] + row["cases_figures_s"]) / row["cases_engine_s"]
         row["case_analysis_figures_over_engine"] = (row["case_analysis_s"] + row["case_figures_s"]) / row["case_engine_s"]
         rows.append(row)
     echo(f"default sweep and one Table 1 case (medians of {a.repeats} interleaved rounds; s)")

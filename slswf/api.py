@@ -271,8 +271,9 @@ class Case:
 
 class SweepPlots:
     """A sweep's comparison figures as matplotlib Figures: temperature_fields() (with dumps),
-    max_temperature_vs_time(), melt_pool_vs_time(), fused_regions(), power_speed_map() (more than
-    one grid point), track_overlap_vs_energy_density() (hatched scans)."""
+    max_temperature_vs_time(), melt_pool_vs_time(), fused_regions(), absorption_vs_depth() (the
+    laser on), power_speed_map() (more than one grid point), track_overlap_vs_energy_density()
+    (hatched scans)."""
 
     def __init__(self, sweep: Sweep):
         self._sweep = sweep
@@ -295,6 +296,10 @@ class SweepPlots:
 
     def fused_regions(self) -> Figure:
         return self._draw("fused_regions.png")
+
+    def absorption_vs_depth(self) -> Figure:
+        """The absorbed energy's running share against depth, a curve per case (the laser on)."""
+        return self._draw("absorption_vs_depth.png")
 
     def power_speed_map(self) -> Figure:
         return self._draw("power_speed_map.png")

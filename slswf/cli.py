@@ -132,8 +132,9 @@ def run(scene, out, overrides, engine, quiet):
 @click.option("--force", is_flag=True, help="Rerun finished cases too.")
 @click.option("--all-case-figures", is_flag=True,
               help="Draw all of a case's figures in each case folder, finished ones too. By default a case leaves out "
-                   "temperature_vs_time.png, melt_pool_vs_time.png and fused_region.png, whose main content the sweep's "
-                   "figures show for every case. (A Slurm batch's cases always draw all of theirs.)")
+                   "temperature_field.png, temperature_vs_time.png, melt_pool_vs_time.png, fused_region.png and "
+                   "absorption_vs_depth.png, whose main content the sweep's figures show for every case. (A Slurm "
+                   "batch's cases always draw all of theirs.)")
 @click.option("--scheduler", type=click.Choice(["local", "slurm"]), default="local",
               help="local: a process pool here [default]; slurm: write a batch folder with a job-array script and submit it.")
 @click.option("--partition", default=None, help="Slurm partition [default: the cluster's default].")

@@ -126,7 +126,7 @@ def test_sweep_round_trip(tmp_path):
     assert hot.summary["peak_temperature_K"] == pytest.approx(row["peak_temperature_K"], rel=1e-7)
     assert hot.summary["fused"]["particles"] == row["fused_particles"]
     assert isinstance(sw.plot.fused_regions(), Figure) and isinstance(sw.plot.power_speed_map(), Figure)
-    assert isinstance(sw.plot.temperature_fields(), Figure)
+    assert isinstance(sw.plot.temperature_fields(), Figure) and isinstance(sw.plot.absorption_vs_depth(), Figure)
     assert slswf.Sweep(tmp_path / "s").table.equals(sw.table) and "2 ok" in repr(sw)
     with pytest.raises(slswf.SceneError) as e:
         slswf.sweep(overrides=SMALL, power=[2, 2], out=tmp_path / "t", progress=False)

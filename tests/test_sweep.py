@@ -328,3 +328,8 @@ def test_sigterm_stops_a_parallel_sweep_and_its_workers(tmp_path):
     res = subprocess.run(args, capture_output=True, text=True, timeout=600)
     assert res.returncode == 0, res.stderr[-2000:]
     assert (pd.read_csv(tmp_path / "sweep.csv")["status"] == "ok").all()
+
+
+def test_sweep_help_names_every_case_figure_a_sweep_leaves_out():
+    text = " ".join(CliRunner().invoke(main, ["sweep", "--help"]).output.split())
+    assert all(name in text for name in sweep_report.SHOWN_FOR_EVERY_CASE)
