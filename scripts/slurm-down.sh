@@ -7,7 +7,8 @@ for pid in "$DIR/slurmd.pid" "$DIR/slurmctld.pid"; do
 done
 pkill -x slurmd 2>/dev/null; pkill -x slurmctld 2>/dev/null
 for _ in $(seq 1 40); do
-  pgrep -x slurmd >/dev/null || pgrep -x slurmctld >/dev/null || exit 0
+  # live ones only: a zombie (exited, its parent not yet reaping it) is gone for the next slurm-up
+  pgrep -r R,S,D -x slurmd >/dev/null || pgrep -r R,S,D -x slurmctld >/dev/null || exit 0
   sleep 0.25
 done
 pkill -KILL -x slurmd 2>/dev/null; pkill -KILL -x slurmctld 2>/dev/null

@@ -21,7 +21,7 @@ mkdir -p "$DIR/state" "$DIR/spool" "$DIR/log" /etc/slurm
 # The hardware line without RealMemory, and config_overrides below: a node whose hardware reads
 # lower at registration than in its configuration is otherwise refused (state INVAL, "Low
 # RealMemory"), and the tests ask for no memory.
-node=$(slurmd -C | sed -n '1s/ RealMemory=[0-9]*//p')
+node=$(slurmd -C | sed -n '1{s/ RealMemory=[0-9]*//;p}')
 cat > /etc/slurm/slurm.conf <<CONF
 ClusterName=slswf
 SlurmctldHost=$host(127.0.0.1)
@@ -50,6 +50,8 @@ $node NodeAddr=127.0.0.1 State=UNKNOWN
 PartitionName=debug Nodes=$host Default=YES MaxTime=INFINITE State=UP
 CONF
 
+# a live daemon, not a zombie its parent has not reaped yet (pgrep counts those)
+running() { pgrep -r R,S,D -x "$1" >/dev/null; }
 # `|| true`: while slurmctld is still starting, sinfo fails, and under pipefail that would end the script.
 node_state() { sinfo -h -N -o "%T" 2>/dev/null | head -1 || true; }
 report() {
@@ -64,11 +66,11 @@ report() {
 # Up to three starts of about 30 s each: a daemon that died is started again, and a node that
 # came up DOWN, DRAINED or INVAL (not responding yet, or a first registration refused) is resumed.
 for attempt in 1 2 3; do
-  pgrep -x slurmctld >/dev/null || slurmctld || echo "slurmctld exited with $?" >&2
-  pgrep -x slurmd >/dev/null || slurmd || echo "slurmd exited with $?" >&2
+  running slurmctld || slurmctld || echo "slurmctld exited with $?" >&2
+  running slurmd || slurmd || echo "slurmd exited with $?" >&2
   for i in $(seq 1 60); do
     state=$(node_state)
-    if echo "$state" | grep -qE "^(idle|mixed|allocated)"; then
+    if echo "$state" | grep -qxE "idle|mixed|allocated"; then  # not idle* (not responding)
       echo "slurm up: $(sinfo -h -o '%P %D %T %c')"
       exit 0
     fi

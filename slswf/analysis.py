@@ -95,6 +95,8 @@ def _dump_blocks(path: Path, need: tuple[str, ...], keep: Callable[[int], bool] 
             step = int(fh.readline())
             fh.readline()  # ITEM: NUMBER OF ATOMS
             n = int(fh.readline())
+            if n < 0:
+                raise ValueError(f"{path}: frame at step {step} says it holds {n} atoms")
             fh.readline()  # ITEM: BOX BOUNDS ...
             for _ in range(3):
                 fh.readline()

@@ -279,9 +279,10 @@ class SweepPlots:
         self._sweep = sweep
 
     def _draw(self, name: str) -> Figure:
-        drawn = sweep_report.draw(self._sweep.folder, self._sweep.table)
+        drawn = sweep_report.draw(self._sweep.folder, self._sweep.table, only={name})  # only the one asked for
         if name not in drawn:
-            raise ValueError(f"this sweep has no {name} (it has {', '.join(Path(n).stem for n in drawn) or 'no finished case'})")
+            have = sweep_report.draw(self._sweep.folder, self._sweep.table)
+            raise ValueError(f"this sweep has no {name} (it has {', '.join(Path(n).stem for n in have) or 'no finished case'})")
         return drawn[name]
 
     def temperature_fields(self) -> Figure:

@@ -76,10 +76,11 @@ def remove_ours(folder: Path, names: list[str]) -> None:
             p.unlink()
 
 
-def remove_layer_folders(folder: Path) -> None:
-    """Remove the layer folders (layer_<k>/, each a case folder of ours) a build left in `folder`."""
+def remove_layer_folders(folder: Path, keep: int = 0) -> None:
+    """Remove the layer folders (layer_<k>/, each a case folder of ours) a build left in `folder`,
+    but layer_1 .. layer_<keep>."""
     for p in Path(folder).glob("layer_*"):
-        if p.name[6:].isdigit() and p.is_dir() and not p.is_symlink() and (p / MARKER).is_file():
+        if p.name[6:].isdigit() and int(p.name[6:]) > keep and p.is_dir() and not p.is_symlink() and (p / MARKER).is_file():
             shutil.rmtree(p)
 
 

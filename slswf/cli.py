@@ -80,7 +80,8 @@ def run(scene, out, overrides, engine, quiet):
 
     A case stopped by SIGUSR1/SIGTERM, or killed after a checkpoint (numerics.checkpoint_interval,
     seconds of wall time), continues from its last checkpoint when run again into the same folder
-    with the same scene."""
+    with the same scene. A build that did not finish keeps the layers it finished and goes on from
+    the next one."""
     from . import api
 
     stopped = None
@@ -179,8 +180,8 @@ def sweep(scene, power, speed, grids, out, jobs, force, all_case_figures, schedu
     except SceneError as e:
         _fail(e)
     except Interrupted as e:
-        click.echo(f"sweep stopped by a signal: {e}\nrun the same command again to continue (finished cases are kept, "
-                   f"stopped ones continue from their checkpoints)", err=True)
+        click.echo(f"sweep stopped by a signal: {e}\nrun the same command again to continue (finished cases are kept; "
+                   f"a case stopped while it ran continues from its checkpoint)", err=True)
         sys.exit(1)
     out, table = result.folder, result.table
     cols = ["power_W", "speed_m_s", "status", "peak_temperature_C", "fused_particles", "fused_area_m2", "energy_balance_error", "wall_time_s"]

@@ -24,8 +24,8 @@ from . import __version__
 from . import bed as bed_mod
 from . import tracks, vtk_series
 from .analysis import Case
-from .casefolder import (SUMMARY, atomic_write, claim, exclusive, failed_summary, merge_summary, remove_layer_folders, remove_ours,
-                         write_json)
+from .casefolder import (SUMMARY, atomic_write, claim, exclusive, failed_summary, merge_summary, read_summary, remove_layer_folders,
+                         remove_ours, write_json)
 from .core.csvtext import csv_text
 from .core.errors import Interrupted, SceneError
 from .core.figures import save
@@ -78,8 +78,9 @@ def run(scene: Scene, out: Path, *, run_case: Callable[..., dict], prepare: Call
     chi = None
     claim(out, "case")
     with exclusive(out):
+        done = finished_layers(out, scene, engine)
         remove_ours(out, [SUMMARY] + BUILD_FILES + list(stale or []))  # nothing of an earlier run beside the build's files
-        remove_layer_folders(out)
+        remove_layer_folders(out, keep=len(done) + 1 if done or _same_build(out, scene) else 0)  # the next one may hold a checkpoint
         remove_checkpoint(out)
         vtk_series.remove(out)
         if (out / "figures").is_dir() and not (out / "figures").is_symlink():
@@ -91,6 +92,12 @@ def run(scene: Scene, out: Path, *, run_case: Callable[..., dict], prepare: Call
         for k in range(1, scene.layers.count + 1):
             s_k = layer_scene(scene, k, chi)
             t_spread = 0.0
+            if k <= len(done):  # finished by an earlier run of this build, which stopped or failed later on
+                summary, current = done[k - 1]
+                stages.append(_stage(k, start, current, summary, 0.0) | {"resumed": True})
+                chi = _chi(scene, k, summary, chi)
+                start += float(summary["simulated_time_s"])
+                continue
             if k > 1:
                 try:  # a spread or a layer that cannot start fails the build, with a summary that says where
                     parts = pd.read_csv(out / f"layer_{k - 1}" / "particles.csv")
@@ -107,11 +114,8 @@ def run(scene: Scene, out: Path, *, run_case: Callable[..., dict], prepare: Call
                     write_json(out / SUMMARY, failed)
                     return failed
             summary = run_case(s_k, out / f"layer_{k}", bed=current, prepared=prepared, engine=engine, progress=progress)
-            stages.append({"layer": k, "folder": f"layer_{k}", "t_start_s": start, "particles": current.n,
-                           "timestep_s": summary.get("timestep_s"), "simulated_time_s": summary.get("simulated_time_s"),
-                           "wall_time_s": summary.get("wall_time_s"), "spread_wall_s": t_spread, "spread": current.info.get("spread")})
-            if k == 1 and (scene.effects.conduction or scene.effects.plate):
-                chi = (summary.get("bed") or {}).get("contact_radius_ratio")
+            stages.append(_stage(k, start, current, summary, t_spread))
+            chi = _chi(scene, k, summary, chi)
             if summary.get("status") != "ok":
                 failed = failed_summary(f"layer {k}: {summary.get('error')}", engine=engine, layers=stages)
                 write_json(out / SUMMARY, failed)
@@ -120,6 +124,55 @@ def run(scene: Scene, out: Path, *, run_case: Callable[..., dict], prepare: Call
         result = merge(out, scene, stages, engine, time.perf_counter() - t0, bed_s)
         write_json(out / SUMMARY, result)
         return result
+
+
+def _stage(k: int, start: float, bed: bed_mod.BedData, summary: dict, spread_wall: float) -> dict:
+    """Layer k's entry in the build's run.json `layers` and summary.json."""
+    return {"layer": k, "folder": f"layer_{k}", "t_start_s": start, "particles": bed.n, "timestep_s": summary.get("timestep_s"),
+            "simulated_time_s": summary.get("simulated_time_s"), "wall_time_s": summary.get("wall_time_s"),
+            "spread_wall_s": spread_wall, "spread": bed.info.get("spread")}
+
+
+def _chi(scene: Scene, k: int, summary: dict, chi: float | None) -> float | None:
+    """The contact radius ratio the later layers take: the one layer 1's bed was calibrated to."""
+    if k == 1 and (scene.effects.conduction or scene.effects.plate):
+        return (summary.get("bed") or {}).get("contact_radius_ratio")
+    return chi
+
+
+def _same_build(out: Path, scene: Scene) -> bool:
+    """`out` holds a build of this scene that did not finish (its scene.toml the same, its
+    summary.json absent or not ok): a run of it again goes on where it stopped."""
+    try:
+        same = (out / "scene.toml").read_text() == scene.to_toml()
+    except (OSError, UnicodeDecodeError):
+        return False
+    return same and (read_summary(out) or {}).get("status") != "ok"
+
+
+def finished_layers(out: Path, scene: Scene, engine: str) -> list[tuple[dict, bed_mod.BedData]]:
+    """(summary, bed) of each layer, from the first, that an earlier run of this same build
+    finished, where that build did not finish (stopped by a signal, killed, or failed at a later
+    layer): a rerun goes on after them instead of running them again. A layer counts when its
+    summary is ok, from the same engine, its scene.toml the one this build gives it, and its bed
+    reads back whole. A build that finished runs again from the start, as a case does."""
+    if not _same_build(out, scene):
+        return []
+    done: list[tuple[dict, bed_mod.BedData]] = []
+    chi = None
+    for k in range(1, scene.layers.count + 1):
+        folder = out / f"layer_{k}"
+        summary = read_summary(folder) or {}
+        try:
+            same = (folder / "scene.toml").read_text() == layer_scene(scene, k, chi).to_toml()
+            bed = bed_mod.load(folder)
+        except (OSError, UnicodeDecodeError, bed_mod.CorruptBed):
+            break
+        if not same or summary.get("status") != "ok" or summary.get("engine") != engine or not (folder / "particles.csv").is_file():
+            break
+        done.append((summary, bed))
+        chi = _chi(scene, k, summary, chi)
+    return done
 
 
 def merge(out: Path, scene: Scene, stages: list[dict], engine: str, wall: float, bed_s: float) -> dict:

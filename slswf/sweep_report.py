@@ -1,6 +1,7 @@
 """Figures that compare the cases of a sweep at a glance (seed paper Figs. 9, 10, 12, 13)."""
 from __future__ import annotations
 
+import warnings
 from concurrent.futures import Executor
 from pathlib import Path
 
@@ -22,7 +23,11 @@ def _ok_cases(out: Path, table: pd.DataFrame):
 
 
 def _label(r) -> str:
-    return f"{r['power_W']:g} W, {r['speed_m_s']:g} m/s"
+    """Power and speed, and the value of any other field the sweep varies (its --grid columns,
+    named by scene path: laser.radius -> "radius 6e-05")."""
+    grid = [f"{k.rsplit('.', 1)[-1]} {v:g}" if isinstance(v, float) else f"{k.rsplit('.', 1)[-1]} {v}"
+            for k, v in r.items() if "." in str(k) and v == v]
+    return ", ".join([f"{r['power_W']:g} W", f"{r['speed_m_s']:g} m/s", *grid])
 
 
 DPI = {"fused_regions.png": 110, "temperature_fields.png": 110}
@@ -125,19 +130,38 @@ def _fused_regions(cases: list):
 def _temperature_fields(cases: list):
     """The temperature field from above at mid-scan, a panel per case on one colour scale (the bed's
     temperature to the hottest case's maximum), so that the cases' melt pools compare at a glance
-    (cf. seed paper Fig. 9); cyan: T >= T_s. None where no case has a dump."""
-    shown = [(r, case, frame) for r, case, _, _ in cases for frame in case.frames_near([mid_scan(case)])]
+    (cf. seed paper Fig. 9); cyan: T >= T_s. Panels stacked for a long bed, up to three across for
+    a wide one. A case whose dump cannot be read is left out, with a warning; None where no case
+    has a dump."""
+    shown = []
+    for r, case, _, _ in cases:
+        try:
+            shown += [(r, case, frame) for frame in case.frames_near([mid_scan(case)])]
+        except (OSError, ValueError) as e:  # a damaged dump costs its panel, not the sweep's figures
+            warnings.warn(f"temperature_fields.png: {r['case_dir']} left out: {e}", stacklevel=2)
     if not shown:
         return None
     vmin = min(case.scene.bed.temperature for _, case, _ in shown)
     vmax = max(max(float(f.temperature.max()) for _, _, f in shown), vmin + 1)
     n = len(shown)
-    fig, axes = subplots(n, 1, figsize=(7, 2.1 * n + 0.3), margins=(0.6, 0.2, 0.5, 0.3), gaps=(0.0, 0.75), squeeze=False)
-    for ax, (r, case, f) in zip(axes[:, 0], shown):
-        im = top_view(ax, case, f.temperature, vmin, vmax,
-                      f"{_label(r)}: t = {f.time * 1e3:.2f} ms, max {f.temperature.max() - 273.15:.0f} °C (cyan: T ≥ T_s)")
+    b = shown[0][1].scene.bed
+    aspect = max(b.width / b.length, 0.15)
+    cols = 1 if aspect < 0.6 else min(n, 3)
+    rows = -(-n // cols)
+    image_w = 5.2 if cols == 1 else 2.6  # inches of bed across a panel
+    fig, axes = subplots(rows, cols, figsize=(cols * (image_w + 0.8) + 1.3, rows * (image_w * aspect + 1.05) + 0.2),
+                         margins=(0.6, 1.5, 0.5, 0.45), gaps=(0.8, 1.05), squeeze=False)
+    for ax, (r, case, f) in zip(axes.flat, shown):
+        im = top_view(ax, case, f.temperature, vmin, vmax, f"{_label(r)}\nt = {f.time * 1e3:.2f} ms, max {f.temperature.max() - 273.15:.0f} °C")
+        ax.title.set_fontsize(8)
         draw_scan_paths(ax, case)
-    fig.colorbar(im, ax=list(axes[:, 0]), label="temperature (°C)", shrink=0.8)
+    for ax in axes.flat[n:]:
+        ax.set_visible(False)
+    # the bar in the right margin (not taken from the panels: fixed margins keep every panel's size)
+    top, bottom = fig.subplotpars.top, fig.subplotpars.bottom
+    w, h = fig.get_size_inches()
+    bar = fig.add_axes((1 - 1.1 / w, bottom + 0.1 * (top - bottom), 0.18 / w, 0.8 * (top - bottom)))
+    fig.colorbar(im, cax=bar, label="temperature (°C); cyan: T ≥ T_s")
     return fig
 
 

@@ -9,6 +9,7 @@ import pandas as pd
 import pytest
 
 from slswf import case
+from slswf.scene import from_dict
 from slswf.engines.records import write_dump_frame, write_melt_frame
 from slswf.analysis import TIMESERIES_COLUMNS, Case, _skip_lines, dump_index, dump_steps, read_dump, read_dump_at, read_melt_record
 
@@ -114,6 +115,10 @@ def test_dump_reader_refuses_what_is_not_a_whole_dump(tmp_path):
     (tmp_path / "no_t").write_text(good.replace(" temperature", "") + "2 0.5 0.5 0.5\n1 0.1 0.2 0.3\n")
     with pytest.raises(ValueError, match="has no column 'temperature'"):
         read_dump(tmp_path / "no_t", 1e-5)
+    (tmp_path / "negative").write_text(good.replace("ATOMS\n2\n", "ATOMS\n-2\n") + "2 0.5 0.5 0.5 450\n1 0.1 0.2 0.3 460\n")
+    for read in (lambda p: read_dump(p, 1e-5), dump_steps):
+        with pytest.raises(ValueError, match="says it holds -2 atoms"):
+            read(tmp_path / "negative")
     with pytest.raises(ValueError, match="names particle 2, not one of the bed's 1..1"):
         read_melt_record(tmp_path / "ok", 1e-5, 1)
 
@@ -348,6 +353,17 @@ def test_figures_can_be_left_out(tmp_path):
     summary = case.run(s, tmp_path / "c")
     assert summary["status"] == "ok" and summary["figures"] == [] and not (tmp_path / "c" / "figures").exists()
     assert (tmp_path / "c" / "timeseries.csv").is_file()
+    # a case run again into a folder with figures, now without: the emptied figures/ goes too
+    d = s.to_dict()
+    d["output"]["figures"] = True
+    with_figures = from_dict(d)
+    assert case.run(with_figures, tmp_path / "c")["figures"] and (tmp_path / "c" / "figures").is_dir()
+    (tmp_path / "c" / "figures" / "mine.txt").write_text("a file of the user's")
+    case.run(s, tmp_path / "c")
+    assert [p.name for p in (tmp_path / "c" / "figures").iterdir()] == ["mine.txt"]  # theirs kept, ours gone
+    (tmp_path / "c" / "figures" / "mine.txt").unlink()
+    case.run(with_figures, tmp_path / "c")
+    assert case.run(s, tmp_path / "c")["figures"] == [] and not (tmp_path / "c" / "figures").exists()
 
 
 def test_ray_cast_sees_the_highest_sphere_over_each_pixel_across_chunks_and_ties():

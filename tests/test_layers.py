@@ -242,3 +242,40 @@ def test_check_refuses_a_blade_too_fast_as_run_does():
     assert res.exit_code == 2 and "layers.recoater_speed: 0.9 m/s: a blade faster than" in res.output, res.output
     res = CliRunner().invoke(main, ["check", "--set", "layers.count=2"])
     assert res.exit_code == 0 and "this bed's contacts take at most" in res.output
+
+
+def test_a_build_run_again_after_it_stopped_goes_on_from_its_first_unfinished_layer(tmp_path, monkeypatch):
+    """A build that failed (or was stopped) at layer 3 and is run again with the same scene takes
+    layers 1 and 2 from its folders (not run again: their logs untouched, marked resumed) and ends
+    with the files an uninterrupted build writes; a build that finished, or one of another scene,
+    starts again from layer 1."""
+    from slswf import layered
+
+    s = make_scene(**BUILD)
+    whole = case.run(s, tmp_path / "whole")
+    assert whole["status"] == "ok", whole.get("error")
+    spread = layered.spread_layer
+
+    def fails_at_3(scene, previous, xyz, k, *a, **kw):
+        if k == 3:
+            raise RuntimeError("killed")
+        return spread(scene, previous, xyz, k, *a, **kw)
+
+    out = tmp_path / "build"
+    monkeypatch.setattr(layered, "spread_layer", fails_at_3)
+    assert case.run(s, out)["error"].startswith("layer 3: spreading or preparing it: RuntimeError: killed")
+    assert [len(layered.finished_layers(out, s, "lammps")), len(layered.finished_layers(out, s, "reference"))] == [2, 0]
+    logs = {k: (out / f"layer_{k}" / "log.lammps").stat().st_mtime_ns for k in (1, 2)}
+    monkeypatch.setattr(layered, "spread_layer", spread)
+    again = case.run(s, out)
+    assert again["status"] == "ok", again.get("error")
+    assert {k: (out / f"layer_{k}" / "log.lammps").stat().st_mtime_ns for k in (1, 2)} == logs
+    assert [st.get("resumed", False) for st in again["layers"]] == [True, True, False]
+    for name in ("particles.csv", "ledger.csv", "timeseries.csv", "tracks.csv"):
+        pd.testing.assert_frame_equal(pd.read_csv(out / name), pd.read_csv(tmp_path / "whole" / name), check_exact=True, obj=name)
+    for key in ("peak_temperature_K", "fused", "energy", "particles", "steps", "simulated_time_s"):
+        assert again[key] == whole[key], key
+    assert layered.finished_layers(out, s, "lammps") == []  # finished: a run again starts over
+    other = make_scene(**{**BUILD, "laser": {**BUILD["laser"], "power": 2.5}})
+    (out / "summary.json").write_text('{"status": "failed"}')
+    assert layered.finished_layers(out, other, "lammps") == []

@@ -59,6 +59,29 @@ def test_sweep_temperature_fields_share_one_colour_scale_at_mid_scan(tmp_path):
         hottest = max(hottest, float(frame.temperature.max()))
     bed_c = Case(tmp_path / table["case_dir"].iloc[0]).scene.bed.temperature - 273.15
     assert {ax.images[0].get_clim() for ax in panels} == {(bed_c, hottest - 273.15)}
+    # the four cases share one bed and one path: one absorption profile, said so in the legend
+    absorption = sweep_report.draw(tmp_path, table, only={"absorption_vs_depth.png"})["absorption_vs_depth.png"]
+    legend = [t.get_text() for t in absorption.axes[0].get_legend().get_texts()]
+    assert legend and all(t.endswith("the same for all 4 cases") for t in legend)
+
+
+def test_sweep_figures_of_a_wide_bed_and_a_damaged_dump(tmp_path):
+    """On a bed as wide as long the temperature fields stand side by side, nothing overlapping; a
+    case whose dump cannot be read loses its panel (a warning), not the sweep's figures."""
+    square = ["bed.length=0.6e-3", "bed.width=0.6e-3", "bed.thickness=0.2e-3", "laser.radius=100e-6",
+              "laser.path=[[0.5e-3, 0.3e-3], [0.1e-3, 0.3e-3]]", "numerics.cooldown=5e-4"]
+    points = sweep_mod.grid("2,5", "1", [])
+    table = sweep_mod.run(None, tmp_path, points, sweep_mod.resolve(None, square, points), jobs=1, progress=False)
+    fig = sweep_report.draw(tmp_path, table, only={"temperature_fields.png"})["temperature_fields.png"]
+    panels = [ax for ax in fig.axes if ax.images]
+    assert len(panels) == 2 and panels[0].get_position().y0 == pytest.approx(panels[1].get_position().y0)  # side by side
+    labels_inside_and_apart(fig, "temperature_fields.png")
+    dump = tmp_path / table["case_dir"].iloc[0] / "dump.lammpstrj"
+    dump.write_bytes(dump.read_bytes()[:100])
+    with pytest.warns(UserWarning, match=f"temperature_fields.png: {table['case_dir'].iloc[0]} left out: .*cut short"):
+        drawn = sweep_report.draw(tmp_path, table)
+    assert len([ax for ax in drawn["temperature_fields.png"].axes if ax.images]) == 1
+    assert {"fused_regions.png", "max_temperature_vs_time.png", "absorption_vs_depth.png"} <= set(drawn)
 
 
 def test_a_sweep_case_keeps_the_figures_no_sweep_figure_shows(tmp_path):

@@ -339,15 +339,38 @@ def absorption_figure(case, depth: np.ndarray, energy: np.ndarray, penetration: 
 
 
 def absorption_sweep_figure(cases: list) -> Figure | None:
-    """The sweep's absorption_vs_depth.png: each case's running share of the absorbed energy
-    against depth, with its penetration depth (1 - 1/e) in the legend; None where no case absorbed."""
-    profiles = [(label, case, p) for label, case in cases if (p := absorption_profile(case)) is not None]
-    if not profiles:
+    """The sweep's absorption_vs_depth.png: the running share of the absorbed energy against depth,
+    a curve for each distinct profile (cases on one bed and one path that differ only in power and
+    speed share theirs, and the legend says so), with its penetration depth (1 - 1/e); where every
+    case shares one, its histogram too, as in the case's own figure. None where no case absorbed."""
+    groups: list[tuple[list[str], object, tuple]] = []
+    for label, case in cases:
+        profile = absorption_profile(case)
+        if profile is None:
+            continue
+        depth, energy, _ = profile
+        for labels, _, (d, e, _) in groups:
+            if len(d) == len(depth) and np.array_equal(d, depth) and np.allclose(e / e.sum(), energy / energy.sum(), rtol=1e-9, atol=1e-15):
+                labels.append(label)
+                break
+        else:
+            groups.append(([label], case, profile))
+    if not groups:
         return None
+    if len(groups) == 1:
+        labels, case, profile = groups[0]
+        fig = absorption_figure(case, *profile)
+        if len(labels) > 1:  # the legend says whose it is
+            ax = fig.axes[0]
+            for artist in [*ax.lines, *ax.containers]:
+                artist.set_label(f"{artist.get_label()}: the same for all {len(labels)} cases")
+            ax.legend(fontsize=8)
+        return fig
     fig, ax = subplots(figsize=(6.5, 4), margins=(0.7, 0.15, 0.5, 0.3))
-    for label, case, (depth, energy, penetration) in profiles:
+    for labels, _, (depth, energy, penetration) in groups:
         order = np.argsort(depth)
-        ax.plot(depth[order] * 1e6, np.cumsum(energy[order]) / energy.sum(), lw=1, label=f"{label}: penetration {penetration * 1e6:.0f} um")
+        who = labels[0] if len(labels) == 1 else f"{labels[0]} and {len(labels) - 1} more"
+        ax.plot(depth[order] * 1e6, np.cumsum(energy[order]) / energy.sum(), lw=1, label=f"{who}: penetration {penetration * 1e6:.0f} um")
     ax.axhline(1.0 - math.exp(-1.0), color="grey", ls=":", lw=0.8, label="1 - 1/e")
     ax.set(xlabel="depth of the particle centre below the bed surface (um)", ylabel="share of the absorbed energy above this depth",
            title="absorbed energy against depth, every case")
