@@ -28,6 +28,7 @@ from .casefolder import (SUMMARY, atomic_write, claim, exclusive, failed_summary
                          remove_ours, write_json)
 from .core.csvtext import csv_text
 from .core.errors import Interrupted, SceneError
+from .core.signals import sigterm_raises
 from .core.figures import save
 from .core.geometry import touching_pairs
 from .core.paths import check_path
@@ -75,55 +76,80 @@ def run(scene: Scene, out: Path, *, run_case: Callable[..., dict], prepare: Call
     bed_s = time.perf_counter() - t0
     prepared = prepare(first, bed=current, progress=progress, engine=engine)  # refusals before the folder is touched
     check_blade(scene, current)
-    chi = None
     claim(out, "case")
     with exclusive(out):
-        done = finished_layers(out, scene, engine)
+        same = _same_build(out, scene)  # (before its scene.toml is removed below)
+        done = finished_layers(out, scene, engine) if same else []
         remove_ours(out, [SUMMARY] + BUILD_FILES + list(stale or []))  # nothing of an earlier run beside the build's files
-        remove_layer_folders(out, keep=len(done) + 1 if done or _same_build(out, scene) else 0)  # the next one may hold a checkpoint
+        remove_layer_folders(out, keep=len(done) + 1 if same else 0)  # the next one may hold a checkpoint
         remove_checkpoint(out)
         vtk_series.remove(out)
-        if (out / "figures").is_dir() and not (out / "figures").is_symlink():
-            remove_ours(out / "figures", FIGURES)
+        figures = out / "figures"
+        if figures.is_dir() and not figures.is_symlink():
+            remove_ours(figures, FIGURES)
+            try:  # emptied: gone (it is made again if this run draws)
+                figures.rmdir()
+            except OSError:
+                pass
         atomic_write(out / "scene.toml", scene.to_toml())
-        stages: list[dict] = []
-        temperature = None
-        start = 0.0
-        for k in range(1, scene.layers.count + 1):
-            s_k = layer_scene(scene, k, chi)
-            t_spread = 0.0
-            if k <= len(done):  # finished by an earlier run of this build, which stopped or failed later on
-                summary, current = done[k - 1]
-                stages.append(_stage(k, start, current, summary, 0.0) | {"resumed": True})
-                chi = _chi(scene, k, summary, chi)
-                start += float(summary["simulated_time_s"])
-                continue
-            if k > 1:
-                try:  # a spread or a layer that cannot start fails the build, with a summary that says where
-                    parts = pd.read_csv(out / f"layer_{k - 1}" / "particles.csv")
-                    t_s = time.perf_counter()
-                    current = spread_layer(scene, current, parts[["x_m", "y_m", "z_m"]].to_numpy(), k)
-                    t_spread = time.perf_counter() - t_s
-                    fresh = np.full(current.n - len(parts), scene.bed.temperature)
-                    temperature = np.r_[parts["final_temperature_K"].to_numpy(), fresh]
-                    prepared = prepare(s_k, bed=current, progress=progress, initial_temperature=temperature, engine=engine)
-                except Interrupted:  # a signal (SIGTERM while the layer was spread): a stop, not a failure
-                    raise
-                except Exception as e:
-                    failed = failed_summary(f"layer {k}: spreading or preparing it: {type(e).__name__}: {e}", engine=engine, layers=stages)
-                    write_json(out / SUMMARY, failed)
-                    return failed
-            summary = run_case(s_k, out / f"layer_{k}", bed=current, prepared=prepared, engine=engine, progress=progress)
-            stages.append(_stage(k, start, current, summary, t_spread))
+        # SIGTERM between the layers' runs (a spread from the cache, a preparation, the merge) stops
+        # the build as it stops a layer, where it would have killed it without a word
+        with sigterm_raises(lambda: f"stopped by SIGTERM between layers: {_again(scene)}"):
+            return _layers(scene, out, done, current, prepared, run_case=run_case, prepare=prepare, progress=progress, engine=engine,
+                           t0=t0, bed_s=bed_s)
+
+
+def _again(scene: Scene) -> str:
+    return f"run the same command again to continue the build of {scene.layers.count} layers (the layers it finished are kept)"
+
+
+def _layers(scene: Scene, out: Path, done: list, current: bed_mod.BedData, prepared, *, run_case: Callable[..., dict],
+            prepare: Callable, progress: bool, engine: str, t0: float, bed_s: float) -> dict:
+    """The layers, from the first one `done` does not hold, then the build's files."""
+    chi = None
+    stages: list[dict] = []
+    temperature = None
+    start = 0.0
+    for k in range(1, scene.layers.count + 1):
+        s_k = layer_scene(scene, k, chi)
+        t_spread = 0.0
+        if k <= len(done):  # finished by an earlier run of this build, which stopped or failed later on
+            summary, current = done[k - 1]
+            stages.append(_stage(k, start, current, summary, 0.0) | {"resumed": True})
             chi = _chi(scene, k, summary, chi)
-            if summary.get("status") != "ok":
-                failed = failed_summary(f"layer {k}: {summary.get('error')}", engine=engine, layers=stages)
+            start += float(summary["simulated_time_s"])
+            continue
+        if k > 1:
+            try:  # a spread or a layer that cannot start fails the build, with a summary that says where
+                parts = pd.read_csv(out / f"layer_{k - 1}" / "particles.csv")
+                t_s = time.perf_counter()
+                current = spread_layer(scene, current, parts[["x_m", "y_m", "z_m"]].to_numpy(), k)
+                t_spread = time.perf_counter() - t_s
+                fresh = np.full(current.n - len(parts), scene.bed.temperature)
+                temperature = np.r_[parts["final_temperature_K"].to_numpy(), fresh]
+                prepared = prepare(s_k, bed=current, progress=progress, initial_temperature=temperature, engine=engine)
+            except Interrupted:  # a signal (SIGTERM while the layer was spread): a stop, not a failure
+                raise
+            except Exception as e:
+                failed = failed_summary(f"layer {k}: spreading or preparing it: {type(e).__name__}: {e}", engine=engine, layers=stages)
                 write_json(out / SUMMARY, failed)
                 return failed
-            start += float(summary["simulated_time_s"])
-        result = merge(out, scene, stages, engine, time.perf_counter() - t0, bed_s)
-        write_json(out / SUMMARY, result)
-        return result
+        try:
+            summary = run_case(s_k, out / f"layer_{k}", bed=current, prepared=prepared, engine=engine, progress=progress)
+        except Interrupted as e:  # the layer stopped by a signal (with its checkpoint), or finished: the build stops
+            done_k = (read_summary(out / f"layer_{k}") or {}).get("status") == "ok"
+            where = f"after layer {k} of {scene.layers.count}" if done_k else f"in layer {k} of {scene.layers.count}"
+            raise Interrupted(f"build stopped {where} ({e}): {_again(scene)}") from None
+        stages.append(_stage(k, start, current, summary, t_spread))
+        chi = _chi(scene, k, summary, chi)
+        if summary.get("status") != "ok":
+            failed = failed_summary(f"layer {k}: {summary.get('error')}", engine=engine, layers=stages)
+            write_json(out / SUMMARY, failed)
+            return failed
+        start += float(summary["simulated_time_s"])
+    result = merge(out, scene, stages, engine, time.perf_counter() - t0, bed_s)
+    write_json(out / SUMMARY, result)
+    return result
 
 
 def _stage(k: int, start: float, bed: bed_mod.BedData, summary: dict, spread_wall: float) -> dict:
@@ -165,14 +191,31 @@ def finished_layers(out: Path, scene: Scene, engine: str) -> list[tuple[dict, be
         summary = read_summary(folder) or {}
         try:
             same = (folder / "scene.toml").read_text() == layer_scene(scene, k, chi).to_toml()
+            if not same or summary.get("status") != "ok" or summary.get("engine") != engine:
+                break
             bed = bed_mod.load(folder)
+            whole = _layer_files_whole(folder, bed.n)
         except (OSError, UnicodeDecodeError, bed_mod.CorruptBed):
             break
-        if not same or summary.get("status") != "ok" or summary.get("engine") != engine or not (folder / "particles.csv").is_file():
+        if not whole:
             break
         done.append((summary, bed))
         chi = _chi(scene, k, summary, chi)
     return done
+
+
+def _layer_files_whole(folder: Path, n: int) -> bool:
+    """The files of a finished layer that the next layer and the merge read, readable: particles.csv
+    with a row per particle of the layer's bed, ledger.csv and timeseries.csv with rows, run.json."""
+    try:
+        parts = pd.read_csv(folder / "particles.csv")
+        ok = len(parts) == n and {"x_m", "y_m", "z_m", "final_temperature_K", "peak_temperature_K"} <= set(parts.columns)
+        ok = ok and not parts[["x_m", "y_m", "z_m", "final_temperature_K"]].isna().to_numpy().any()
+        ok = ok and all(len(pd.read_csv(folder / name)) > 0 for name in ("ledger.csv", "timeseries.csv"))
+        json.loads((folder / "run.json").read_text())
+    except (OSError, ValueError, UnicodeDecodeError, pd.errors.ParserError):  # (EmptyDataError is a ValueError)
+        return False
+    return ok
 
 
 def merge(out: Path, scene: Scene, stages: list[dict], engine: str, wall: float, bed_s: float) -> dict:

@@ -12,6 +12,7 @@ from scipy.spatial import cKDTree
 
 from slswf import case
 from slswf.cli import main
+from slswf.engines.lammps.engine import LammpsEngine
 from slswf.engines.reference import cell_list_pairs
 
 from .conftest import effects, make_scene
@@ -196,3 +197,26 @@ def test_frozen_bed_contact_kernel_gives_the_answers_of_pair_granular(tmp_path, 
         np.testing.assert_allclose(pa[col], pb[col], rtol=1e-9)
     for k in ("laser_absorbed_J", "convection_J", "radiation_J", "plate_J", "stored_J"):
         assert a["energy"][k] == pytest.approx(b["energy"][k], rel=1e-9, abs=1e-15)
+
+
+def test_the_laws_run_once_per_step_not_again_at_each_segments_setup(tmp_path, monkeypatch):
+    """fix external also calls back during a run's setup, at a step already integrated: the laws
+    are computed at each integrated step only, at that step's own time (they were computed once
+    more at the setup, the heat thrown away by fix heat/flow), one output a step included."""
+    calls: list[float] = []
+    laws: list[int] = []
+    start = LammpsEngine.start
+
+    def counting(self, folder):
+        laws.append(len(self.laws))
+        self.laws = [(lambda s, law=law: (calls.append(s.t), law(s))[1], term, native) for law, term, native in self.laws]
+        return start(self, folder)
+
+    monkeypatch.setattr(LammpsEngine, "start", counting)
+    s = make_scene(bed={"length": 0.6e-3, "width": 0.4e-3, "thickness": 0.2e-3}, laser={"path": [[0.5e-3, 0.2e-3], [0.1e-3, 0.2e-3]], "radius": 100e-6},
+                   numerics={"timestep": 1e-4, "output_interval": 1e-4, "cooldown": 3e-4}, output={"figures": False})
+    summary = case.run(s, tmp_path / "c")
+    assert summary["status"] == "ok", summary.get("error")
+    steps, dt = summary["steps"], summary["timestep_s"]
+    assert laws and len(calls) == steps * laws[0]
+    assert sorted(set(calls)) == pytest.approx([k * dt for k in range(steps)], abs=1e-12)

@@ -279,3 +279,76 @@ def test_a_build_run_again_after_it_stopped_goes_on_from_its_first_unfinished_la
     other = make_scene(**{**BUILD, "laser": {**BUILD["laser"], "power": 2.5}})
     (out / "summary.json").write_text('{"status": "failed"}')
     assert layered.finished_layers(out, other, "lammps") == []
+
+
+@pytest.mark.parametrize("stop", ["in layer 1", "after layer 2"])
+def test_a_build_stopped_by_a_signal_exits_1_and_continues_from_where_it_stopped(tmp_path, monkeypatch, stop):
+    """SIGUSR1 (a batch system's warning) during layer 1's run: the layer checkpoints, the build
+    stops (exit 1, never a layer's results as the build's) and a run again continues layer 1 from
+    its checkpoint; during layer 2's analysis: layer 2 finishes, the build stops, and a run again
+    goes on from layer 3. Either way the build's files are an uninterrupted build's."""
+    import os
+    import signal
+
+    from slswf import case as case_mod
+    from slswf.engines.lammps.engine import LammpsEngine
+
+    s = make_scene(**BUILD)
+    whole = case.run(s, tmp_path / "whole")
+    assert whole["status"] == "ok", whole.get("error")
+    (tmp_path / "build.toml").write_text(s.to_toml())
+    out = tmp_path / "build"
+    if stop == "in layer 1":
+        advance, calls = LammpsEngine.advance, []
+
+        def signalled(self, steps):
+            calls.append(steps)
+            if len(calls) == 3:
+                os.kill(os.getpid(), signal.SIGUSR1)  # recorded: the segment under way ends with a checkpoint
+            return advance(self, steps)
+
+        monkeypatch.setattr(LammpsEngine, "advance", signalled)
+    else:
+        analysed, layers = case_mod.case_figures, []
+
+        def signalled(c, series, skip):
+            layers.append(c.folder.name)
+            if c.folder.name == "layer_2":
+                os.kill(os.getpid(), signal.SIGUSR1)
+            return analysed(c, series, skip)
+
+        monkeypatch.setattr(case_mod, "case_figures", signalled)
+    res = CliRunner().invoke(main, ["run", str(tmp_path / "build.toml"), "--out", str(out), "--quiet"])
+    assert res.exit_code == 1, res.output + res.stderr
+    assert f"build stopped {stop} of 3" in res.stderr and "run the same command again to continue the build" in res.stderr
+    assert not (out / "summary.json").exists()
+    monkeypatch.undo()
+    checkpoint = json.loads((out / "layer_1" / "summary.json").read_text()).get("checkpoint") if stop == "in layer 1" else None
+    again = case.run(s, out)
+    assert again["status"] == "ok", again.get("error")
+    if stop == "in layer 1":
+        assert checkpoint and json.loads((out / "layer_1" / "run.json").read_text())["resumed_from_step"] == checkpoint["step"]
+        assert [st.get("resumed", False) for st in again["layers"]] == [False, False, False]
+    else:
+        assert [st.get("resumed", False) for st in again["layers"]] == [True, True, False]
+    for name in ("particles.csv", "ledger.csv", "timeseries.csv", "tracks.csv"):
+        pd.testing.assert_frame_equal(pd.read_csv(out / name), pd.read_csv(tmp_path / "whole" / name), check_exact=True, obj=name)
+
+
+def test_a_finished_layer_whose_files_are_damaged_runs_again(tmp_path, monkeypatch):
+    """A finished layer counts only with the files the next layer and the merge read: a truncated
+    particles.csv or a missing ledger.csv makes it (and those after it) run again."""
+    from slswf import layered
+
+    s = make_scene(**{**BUILD, "layers": {**BUILD["layers"], "count": 2}})
+    out = tmp_path / "build"
+    assert case.run(s, out)["status"] == "ok"
+    (out / "summary.json").write_text('{"status": "failed"}')  # as a build stopped during its merge
+    assert len(layered.finished_layers(out, s, "lammps")) == 2
+    text = (out / "layer_2" / "particles.csv").read_text().splitlines(keepends=True)
+    (out / "layer_2" / "particles.csv").write_text("".join(text[: len(text) // 2]))
+    assert len(layered.finished_layers(out, s, "lammps")) == 1
+    (out / "layer_1" / "ledger.csv").unlink()
+    assert layered.finished_layers(out, s, "lammps") == []
+    again = case.run(s, out)
+    assert again["status"] == "ok" and not any(st.get("resumed") for st in again["layers"])

@@ -163,39 +163,40 @@ class LammpsEngine:
             self.lmp.force_timeout()
 
     def _step(self, step: int, nlocal: int) -> None:
+        # the callback also fires during a run's setup (the first segment's; on a moving bed every
+        # segment's, each a full setup), at a step already integrated, where no integration follows
+        # and fix heat/flow zeroes the heat flow again before the next step: nothing to do there
+        # (the laws were computed anyway, a step's work thrown away: 60 of 2640 calls with mechanics)
+        if step <= self._last_step:
+            return
+        self._last_step = step
         s = self._state(nlocal)
         s.t = (step - 1) * self.ts.dt  # T now: the start of the step being integrated
         s.t_mid = (step - 0.5) * self.ts.dt
-        # the callback also fires during each segment's setup, where no integration follows:
-        # heat is added (harmlessly) but counted, observed and stored only once per real step
-        fresh = step > self._last_step
-        if fresh:
-            self._last_step = step
-            p = s.props
-            mine = self._stop_code() if self._error is not None else STOP_FLAGGED if self.guard.flag(s.temperature, p["bad"]) else GO
-            if self.ranks > 1:  # every rank stops at the same step, or the others wait for it
-                self._agreed = step
-                mine = all_min(mine)
-            if mine != GO:
-                self._flagged |= mine == STOP_FLAGGED
-                self.lmp.force_timeout()  # the run loop stops after this step (a soft stop)
-                if mine <= STOP_ERROR:
-                    return
-            self.tracker.observe(s.temperature, s.t, p["tpeak"], p["tpeak_time"], p["tfused"])
+        p = s.props
+        mine = self._stop_code() if self._error is not None else STOP_FLAGGED if self.guard.flag(s.temperature, p["bad"]) else GO
+        if self.ranks > 1:  # every rank stops at the same step, or the others wait for it
+            self._agreed = step
+            mine = all_min(mine)
+        if mine != GO:
+            self._flagged |= mine == STOP_FLAGGED
+            self.lmp.force_timeout()  # the run loop stops after this step (a soft stop)
+            if mine <= STOP_ERROR:
+                return
+        self.tracker.observe(s.temperature, s.t, p["tpeak"], p["tpeak_time"], p["tfused"])
         for law, term, native in self.laws:
             q = law(s)
             if isinstance(q, Sparse):  # a surface law: its heat added where it is not zero only
-                self._add_at(s.heatflow if not native else None, s.props[term] if fresh and term is not None else None, q)
+                self._add_at(s.heatflow if not native else None, s.props[term] if term is not None else None, q)
                 continue
             if not native:
                 s.heatflow += q
-            if fresh and term is not None:
+            if term is not None:
                 s.props[term][:] += q * self.ts.dt
-        if fresh:
-            for k, w in s.extra.items():
-                self.side[k] = self.side.get(k, 0.0) + w * self.ts.dt
-            if self.storage is not None:
-                self.storage.step(s)
+        for k, w in s.extra.items():
+            self.side[k] = self.side.get(k, 0.0) + w * self.ts.dt
+        if self.storage is not None:
+            self.storage.step(s)
 
     def _add_at(self, heatflow: np.ndarray | None, ledger: np.ndarray | None, q: Sparse) -> None:
         """heatflow[q.at] += q.values; ledger[q.at] += q.values dt (either may be None): in C where
