@@ -3,7 +3,7 @@
 a fresh process, with the bed's generation time (bed.json) and the six cases' mean engine, analysis
 and figure times (their summary.json `timing`; a sweep's cases leave the figures the sweep's own
 show for every case to those); then one Table 1 case alone (`case.run` with the bed cached, best of
-3 after a warm-up, its four figures drawn): analysis + figures against the engine, for the sweep's
+3 after a warm-up, its five figures drawn): analysis + figures against the engine, for the sweep's
 cases and for the case alone (issue 15's targets: a cold sweep under 15 s, analysis + figures at
 most the engine).
 

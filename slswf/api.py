@@ -92,8 +92,8 @@ def sweep(scene: SceneLike = None, power: Sequence[float] | None = None, speed: 
           jobs: int | None = None, force: bool = False, progress: bool = True, all_case_figures: bool = False) -> Sweep:
     """Run the grid power (W) x speed (m/s) x grid {"key.path": values} into `out` [default:
     sweeps/<scene name>], the cases in parallel over `jobs` processes [default: the cores]. The case
-    folders leave out the three case figures whose main content the sweep's own figures show for
-    every case (sweep_report.SHOWN_FOR_EVERY_CASE); all_case_figures=True draws them, in cases an
+    folders leave out the case figures whose main content the sweep's own figures show for every
+    case (sweep_report.SHOWN_FOR_EVERY_CASE: five with the default effects); all_case_figures=True draws them, in cases an
     earlier run finished too.
 
     Every grid point is validated before any case runs (SceneError). Rerunning into the same

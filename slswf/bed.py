@@ -250,7 +250,7 @@ def work_folder(cache: Path | None = None) -> Iterator[Path]:
     is ignored."""
     made: list[Path] = []
 
-    def message() -> str:
+    def message(_: str) -> str:
         if made and not made[0].exists():  # moved into the cache: the bed is whole
             return "stopped by SIGTERM just after a bed was made; it is in the cache, and the next run uses it"
         return "stopped by SIGTERM while a bed was being made; nothing of it was kept: run again to make it"
@@ -260,7 +260,7 @@ def work_folder(cache: Path | None = None) -> Iterator[Path]:
             made.append(new_work_folder(cache))
             yield made[0]
             if term.received:  # its exception was raised where Python ignores it
-                raise Interrupted(message())
+                raise Interrupted(message("SIGTERM"))
         finally:
             term.ignore()  # a second SIGTERM while the folder is removed: ignored
             if made and made[0].exists():  # not moved into the cache: the making failed or stopped

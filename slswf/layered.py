@@ -13,6 +13,7 @@ scan and the next layer's; the new powder arrives at the preheat temperature."""
 from __future__ import annotations
 
 import json
+import signal
 import time
 from pathlib import Path
 from typing import Callable
@@ -92,9 +93,9 @@ def run(scene: Scene, out: Path, *, run_case: Callable[..., dict], prepare: Call
             except OSError:
                 pass
         atomic_write(out / "scene.toml", scene.to_toml())
-        # SIGTERM between the layers' runs (a spread from the cache, a preparation, the merge) stops
-        # the build as it stops a layer, where it would have killed it without a word
-        with sigterm_raises(lambda: f"stopped by SIGTERM between layers: {_again(scene)}"):
+        # SIGTERM or a batch system's SIGUSR1 between the layers' runs (a spread, a preparation, the
+        # merge) stops the build as it stops a layer, where it would have killed it without a word
+        with sigterm_raises(lambda name: f"build stopped by {name} between layers: {_again(scene)}", (signal.SIGTERM, signal.SIGUSR1)):
             return _layers(scene, out, done, current, prepared, run_case=run_case, prepare=prepare, progress=progress, engine=engine,
                            t0=t0, bed_s=bed_s)
 

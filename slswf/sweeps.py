@@ -165,7 +165,7 @@ def _run_in_worker(scene_dict: dict, bed_folder: str, out: str, skip_figures: fr
     signal.signal(signal.SIGINT, signal.default_int_handler)
     signal.signal(signal.SIGTERM, signal.SIG_DFL)  # from the idle worker's SIG_IGN: sigterm_raises takes only the default
     try:
-        with sigterm_raises(lambda: "stopped by SIGTERM before or after the case's run: run the sweep again"):
+        with sigterm_raises(lambda _: "stopped by SIGTERM before or after the case's run: run the sweep again"):
             return _run_one(scene_dict, bed_folder, out, skip_figures)
     finally:
         signal.signal(signal.SIGINT, signal.SIG_IGN)
@@ -230,7 +230,7 @@ def _run(out: Path, points: list[Point], scenes: list[scene_mod.Scene], jobs: in
     # SIGTERM (a time limit, `kill`, the process group stopped as one) stops the sweep as Ctrl-C
     # does: by its default action the sweep's process died and left its workers running on
     stop = "stopped by SIGTERM: the running cases write their checkpoints and stop"
-    with sigterm_raises(lambda: stop) as term, _workers_without_the_main_script(), \
+    with sigterm_raises(lambda _: stop) as term, _workers_without_the_main_script(), \
             ProcessPoolExecutor(max_workers=jobs, mp_context=get_context("spawn"), initializer=_warm_worker) as pool:
         try:
             for _ in range(jobs):  # start every worker now: their imports (2 s each) overlap making the bed below

@@ -352,3 +352,32 @@ def test_a_finished_layer_whose_files_are_damaged_runs_again(tmp_path, monkeypat
     assert layered.finished_layers(out, s, "lammps") == []
     again = case.run(s, out)
     assert again["status"] == "ok" and not any(st.get("resumed") for st in again["layers"])
+
+
+@pytest.mark.parametrize("sig", ["SIGUSR1", "SIGTERM"])
+def test_a_signal_between_layers_stops_the_build_and_a_rerun_goes_on(tmp_path, monkeypatch, sig):
+    """SIGUSR1 (a batch system's warning before its time limit) or SIGTERM while the next layer is
+    spread: the build stops with exit 1 and says so, where the signal killed it without a word; run
+    again, it keeps layer 1."""
+    import os
+    import signal
+
+    from slswf import layered
+
+    s = make_scene(**{**BUILD, "layers": {**BUILD["layers"], "count": 2}})
+    (tmp_path / "build.toml").write_text(s.to_toml())
+    spread = layered.spread_layer
+
+    def signalled(*a, **kw):
+        os.kill(os.getpid(), getattr(signal, sig))
+        return spread(*a, **kw)
+
+    monkeypatch.setattr(layered, "spread_layer", signalled)
+    args = ["run", str(tmp_path / "build.toml"), "--out", str(tmp_path / "b"), "--quiet"]
+    res = CliRunner().invoke(main, args)
+    assert res.exit_code == 1 and f"build stopped by {sig} between layers" in res.stderr, res.output + res.stderr
+    assert signal.getsignal(getattr(signal, sig)) is signal.SIG_DFL  # put back
+    monkeypatch.undo()
+    assert CliRunner().invoke(main, args).exit_code == 0
+    again = json.loads((tmp_path / "b" / "summary.json").read_text())
+    assert [st.get("resumed", False) for st in again["layers"]] == [True, False]

@@ -20,34 +20,35 @@ def sigterm_is_default() -> bool:
 class Sigterm:
     """What sigterm_raises holds: the signals received, and a switch to ignore further ones."""
 
-    def __init__(self, owned: bool):
+    def __init__(self, owned: tuple[int, ...]):
         self.received: list[int] = []
-        self.owned = owned  # the handler is sigterm_raises' (SIGTERM had its default action)
+        self.owned = owned  # the signals whose handler is sigterm_raises' (they had their default action)
 
     def ignore(self) -> None:
-        """From now on until the block's end, SIGTERM is ignored (work that must finish once begun,
-        such as removing a folder)."""
-        if self.owned:
-            signal.signal(signal.SIGTERM, signal.SIG_IGN)
+        """From now on until the block's end, the signals taken are ignored (work that must finish
+        once begun, such as removing a folder)."""
+        for sig in self.owned:
+            signal.signal(sig, signal.SIG_IGN)
 
 
 @contextmanager
-def sigterm_raises(message: Callable[[], str]) -> Iterator[Sigterm]:
-    """SIGTERM raises Interrupted(message()) here, where it would kill the process (elsewhere it is
-    left as it is); the default action is back after the block. The Sigterm yielded lists the
+def sigterm_raises(message: Callable[[str], str], signals: tuple[int, ...] = (signal.SIGTERM,)) -> Iterator[Sigterm]:
+    """SIGTERM (and the other `signals`, e.g. a batch system's SIGUSR1) raises
+    Interrupted(message(name of the signal)) here, where it would kill the process (elsewhere it
+    is left as it is); the default action is back after the block. The Sigterm yielded lists the
     signals received: an exception raised where Python ignores it (in a finalizer, `__del__`) is
     lost, and the caller raises again where it can."""
-    term = Sigterm(sigterm_is_default())
-    if not term.owned:
-        yield term
-        return
+    main = threading.current_thread() is threading.main_thread()
+    term = Sigterm(tuple(sig for sig in signals if main and signal.getsignal(sig) is signal.SIG_DFL))
 
     def stop(signum, frame):
         term.received.append(signum)
-        raise Interrupted(message())
+        raise Interrupted(message(signal.Signals(signum).name))
 
-    signal.signal(signal.SIGTERM, stop)
+    for sig in term.owned:
+        signal.signal(sig, stop)
     try:
         yield term
     finally:
-        signal.signal(signal.SIGTERM, signal.SIG_DFL)
+        for sig in term.owned:
+            signal.signal(sig, signal.SIG_DFL)
