@@ -182,7 +182,8 @@ def finished_layers(out: Path, scene: Scene, engine: str) -> list[tuple[dict, be
     finished, where that build did not finish (stopped by a signal, killed, or failed at a later
     layer): a rerun goes on after them instead of running them again. A layer counts when its
     summary is ok, from the same engine, its scene.toml the one this build gives it, and its bed
-    reads back whole. A build that finished runs again from the start, as a case does."""
+    and the files the next layer and the merge read are whole (_layer_files_whole). A build that
+    finished runs again from the start, as a case does."""
     if not _same_build(out, scene):
         return []
     done: list[tuple[dict, bed_mod.BedData]] = []
