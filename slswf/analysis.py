@@ -351,8 +351,7 @@ class Case:
         # fused so far at each output: at any step up to it (NaN, never fused, compares False)
         fused_areas = self.stamps.areas_by(t_fused, [t + 1e-12 for t in times])
         rows = []
-        for i, (step, (_, led)) in enumerate(zip(steps, self.ledger.iterrows())):
-            t = times[i]
+        for step, t, area_fused, (_, led) in zip(steps, times, fused_areas, self.ledger.iterrows()):
             f = records[step].frame(n) if step in records else full.get(step)
             bx, by = path.position(t) if self.scene.effects.laser else (math.nan, math.nan)
             if f is not None:
@@ -365,7 +364,7 @@ class Case:
                 "time_s": t, "laser_x_m": float(bx), "laser_y_m": float(by),
                 "max_temperature_K": float(led["max_temperature_K"]), "mean_temperature_K": float(led["mean_temperature_K"]),
                 "melt_particles": n_melt, "melt_area_m2": area, "laser_absorbed_J": float(led["laser_absorbed_J"]),
-                "fused_particles": int((t_fused <= t + 1e-12).sum()), "fused_area_m2": float(fused_areas[i]),
+                "fused_particles": int((t_fused <= t + 1e-12).sum()), "fused_area_m2": float(area_fused),
                 **{k: v for e in self.effects for k, v in e.frame_columns(self, f).items()},
             })
         return pd.DataFrame(rows, columns=TIMESERIES_COLUMNS + [c for e in self.effects for c in e.timeseries_columns()])

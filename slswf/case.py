@@ -106,11 +106,8 @@ def run(scene: Scene, out: Path, bed: bed_mod.BedData | None = None, progress: b
         if figures.is_symlink():
             figures.unlink()
         elif figures.is_dir():
-            remove_ours(figures, FIGURES + [Path(f).name for f in old.get("figures", []) if isinstance(f, str)])
-            try:  # emptied: gone, as a folder this run draws nothing into would never have been made
-                figures.rmdir()
-            except OSError:  # a file of the user's is in it: kept
-                pass
+            # emptied: gone, as a folder this run draws nothing into would never have been made
+            remove_ours(figures, FIGURES + [Path(f).name for f in old.get("figures", []) if isinstance(f, str)], prune=True)
         atomic_write(out / "scene.toml", scene.to_toml())
         if model.bed.folder is not None and resume is None:
             bed_mod.copy_into(model.bed, out)

@@ -68,12 +68,18 @@ def exclusive(folder: Path, field: str = "--out") -> Iterator[None]:
         os.close(fd)
 
 
-def remove_ours(folder: Path, names: list[str]) -> None:
-    """Remove files of ours by name (links are removed, not followed)."""
+def remove_ours(folder: Path, names: list[str], prune: bool = False) -> None:
+    """Remove files of ours by name (links are removed, not followed); with `prune`, the folder too
+    if that leaves it empty (a file of the user's in it keeps it)."""
     for name in names:
         p = Path(folder) / name
         if p.is_symlink() or p.is_file():
             p.unlink()
+    if prune:
+        try:
+            Path(folder).rmdir()
+        except OSError:  # not empty (or gone)
+            pass
 
 
 def remove_layer_folders(folder: Path, keep: int = 0) -> None:

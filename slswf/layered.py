@@ -85,13 +85,8 @@ def run(scene: Scene, out: Path, *, run_case: Callable[..., dict], prepare: Call
         remove_layer_folders(out, keep=len(done) + 1 if same else 0)  # the next one may hold a checkpoint
         remove_checkpoint(out)
         vtk_series.remove(out)
-        figures = out / "figures"
-        if figures.is_dir() and not figures.is_symlink():
-            remove_ours(figures, FIGURES)
-            try:  # emptied: gone (it is made again if this run draws)
-                figures.rmdir()
-            except OSError:
-                pass
+        if (out / "figures").is_dir() and not (out / "figures").is_symlink():
+            remove_ours(out / "figures", FIGURES, prune=True)  # emptied: gone (made again if this run draws)
         atomic_write(out / "scene.toml", scene.to_toml())
         # SIGTERM or a batch system's SIGUSR1 between the layers' runs (a spread, a preparation, the
         # merge) stops the build as it stops a layer, where it would have killed it without a word
@@ -109,7 +104,6 @@ def _layers(scene: Scene, out: Path, done: list, current: bed_mod.BedData, prepa
     """The layers, from the first one `done` does not hold, then the build's files."""
     chi = None
     stages: list[dict] = []
-    temperature = None
     start = 0.0
     for k in range(1, scene.layers.count + 1):
         s_k = layer_scene(scene, k, chi)

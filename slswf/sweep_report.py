@@ -25,8 +25,7 @@ def _ok_cases(out: Path, table: pd.DataFrame):
 def _label(r) -> str:
     """Power and speed, and the value of any other field the sweep varies (its --grid columns,
     named by scene path: laser.radius -> "radius 6e-05")."""
-    grid = [f"{k.rsplit('.', 1)[-1]} {v:g}" if isinstance(v, float) else f"{k.rsplit('.', 1)[-1]} {v}"
-            for k, v in r.items() if "." in str(k) and v == v]
+    grid = [f"{k.rsplit('.', 1)[-1]} {f'{v:g}' if isinstance(v, float) else v}" for k, v in r.items() if "." in str(k) and v == v]
     return ", ".join([f"{r['power_W']:g} W", f"{r['speed_m_s']:g} m/s", *grid])
 
 
@@ -37,7 +36,8 @@ DPI = {"fused_regions.png": 110, "temperature_fields.png": 110}
 # do not draw these (0.1-0.2 s each per case, as much as a Table 1 case's engine) unless asked to.
 # What only the case's own show: the field at the end of the scan on the case's own colour scale,
 # the mean temperature, when the beam leaves the path, the count of molten particles.
-# The effects add theirs (Effect.sweep_figures; the laser: absorption_vs_depth.png, a curve per case).
+# The effects add theirs (Effect.sweep_figures; the laser: absorption_vs_depth.png, a curve per
+# distinct profile).
 SHOWN_FOR_EVERY_CASE = {"temperature_field.png": "temperature_fields.png", "temperature_vs_time.png": "max_temperature_vs_time.png",
                         "melt_pool_vs_time.png": "melt_pool_vs_time.png", "fused_region.png": "fused_regions.png",
                         **{case_fig: sweep_fig for e in REGISTRY.values() for case_fig, sweep_fig in e.sweep_figures.items()}}

@@ -12,9 +12,9 @@ from typing import Callable, Iterator
 from .errors import Interrupted
 
 
-def sigterm_is_default() -> bool:
-    """SIGTERM would kill this process here (its default action, on the main thread)."""
-    return threading.current_thread() is threading.main_thread() and signal.getsignal(signal.SIGTERM) is signal.SIG_DFL
+def is_default(sig: int) -> bool:
+    """`sig` would take its default action here (it kills the process), on the main thread."""
+    return threading.current_thread() is threading.main_thread() and signal.getsignal(sig) is signal.SIG_DFL
 
 
 class Sigterm:
@@ -38,8 +38,7 @@ def sigterm_raises(message: Callable[[str], str], signals: tuple[int, ...] = (si
     is left as it is); the default action is back after the block. The Sigterm yielded lists the
     signals received: an exception raised where Python ignores it (in a finalizer, `__del__`) is
     lost, and the caller raises again where it can."""
-    main = threading.current_thread() is threading.main_thread()
-    term = Sigterm(tuple(sig for sig in signals if main and signal.getsignal(sig) is signal.SIG_DFL))
+    term = Sigterm(tuple(sig for sig in signals if is_default(sig)))
 
     def stop(signum, frame):
         term.received.append(signum)

@@ -403,7 +403,7 @@ class Laser(Effect):
     name = "laser"
     order = 20
     figure_names = ("absorption_vs_depth.png",)
-    sweep_figures = {"absorption_vs_depth.png": "absorption_vs_depth.png"}  # a curve per case (the case's own adds the histogram)
+    sweep_figures = {"absorption_vs_depth.png": "absorption_vs_depth.png"}  # a curve per distinct profile (absorption_sweep_figure)
     default = True
     doc = "moving Gaussian beam absorbed over what each particle sees from above (eq. 11-13)"
     fields = {"material.absorptivity": ABSORPTIVITY, "material.absorption_coefficient": ABSORPTION_COEFFICIENT,
