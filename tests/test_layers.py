@@ -234,6 +234,10 @@ def test_a_build_and_a_case_into_each_others_folders_leave_nothing_stale(tmp_pat
     assert (folder / "layer_2" / "summary.json").is_file()
     assert case.run(make_scene(**one), folder)["status"] == "ok"
     assert not (folder / "layer_1").exists() and not (folder / "layer_2").exists()
+    # a build with figures, then without: its emptied figures/ goes
+    assert case.run(make_scene(**{**two, "output": {"figures": True}}), folder)["status"] == "ok"
+    assert (folder / "figures" / "tracks_cross_section.png").is_file()
+    assert case.run(make_scene(**two), folder)["status"] == "ok" and not (folder / "figures").exists()
 
 
 def test_check_refuses_a_blade_too_fast_as_run_does():

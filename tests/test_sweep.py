@@ -1,6 +1,7 @@
 """Sweeps: one folder per grid point, sweep.csv, resume, failures recorded, parallel cases."""
 from __future__ import annotations
 
+import numpy as np
 import pandas as pd
 import pytest
 from click.testing import CliRunner
@@ -356,3 +357,22 @@ def test_sigterm_stops_a_parallel_sweep_and_its_workers(tmp_path):
 def test_sweep_help_names_every_case_figure_a_sweep_leaves_out():
     text = " ".join(CliRunner().invoke(main, ["sweep", "--help"]).output.split())
     assert all(name in text for name in sweep_report.SHOWN_FOR_EVERY_CASE)
+
+
+def test_sweep_labels_name_the_other_fields_a_sweep_varies():
+    row = pd.Series({"power_W": 3.0, "speed_m_s": 1.0, "status": "ok", "laser.radius": 6e-05, "material.name": "PA12", "laser.hatch_spacing": float("nan")})
+    assert sweep_report._label(row) == "3 W, 1 m/s, radius 6e-05, name PA12"  # NaN: a field this point does not have
+
+
+def test_the_sweep_absorption_figure_draws_a_curve_per_distinct_profile(monkeypatch):
+    """Cases whose absorbed energies share a profile (one bed, one path: power and speed scale it)
+    are one curve; another profile is another curve."""
+    from slswf.effects import laser
+
+    depth = np.array([50e-6, 60e-6, 120e-6])
+    profiles = {"a": (depth, np.array([1.0, 2.0, 1.0]), 60e-6), "b": (depth, np.array([3.0, 6.0, 3.0]), 60e-6),
+                "c": (depth, np.array([4.0, 1.0, 1.0]), 50e-6)}
+    monkeypatch.setattr(laser, "absorption_profile", lambda case: profiles[case])
+    fig = laser.absorption_sweep_figure([("2 W", "a"), ("5 W", "b"), ("3 W, radius 6e-05", "c")])
+    legend = [t.get_text() for t in fig.axes[0].get_legend().get_texts()]
+    assert legend == ["2 W and 1 more: penetration 60 um", "3 W, radius 6e-05: penetration 50 um", "1 - 1/e"]
