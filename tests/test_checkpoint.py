@@ -94,21 +94,26 @@ def test_kill_9_mid_run_then_rerun_equals_an_uninterrupted_run(tmp_path, dumps):
 
 
 def test_sigusr1_checkpoints_and_stops_and_a_rerun_continues(tmp_path):
+    # a cooldown long enough (about 1300 steps) that the signal lands in the run: SMALL's run
+    # takes under 0.1 s, about the time it took for the signal to follow its first dump frame
+    longer = [*SMALL, "--set", "numerics.cooldown=6e-2"]
     whole = tmp_path / "whole"
-    run_in_process(SMALL, whole)
+    run_in_process(longer, whole)
     cut = tmp_path / "cut"
-    proc = slswf_process([*SMALL, "--out", str(cut)])  # no interval: the signal alone asks for the checkpoint
-    t0 = time.time()
-    while proc.poll() is None and not (cut / "dump.lammpstrj").exists() and time.time() - t0 < 300:
+    proc = slswf_process([*longer, "--out", str(cut)])  # no interval: the signal alone asks for the checkpoint
+    dump, t0 = cut / "dump.lammpstrj", time.time()
+    while proc.poll() is None and time.time() - t0 < 300:  # the run is past its second output
+        if dump.exists() and dump.read_bytes().count(b"ITEM: TIMESTEP") >= 2:
+            break
         time.sleep(0.001)
-    time.sleep(0.05)
+    assert proc.poll() is None, f"the run ended before its second output: {proc.stderr.read()}"
     proc.send_signal(signal.SIGUSR1)
     proc.wait(timeout=120)
     summary = json.loads((cut / "summary.json").read_text())
     assert proc.returncode == 1 and summary["status"] == "failed", summary
     assert summary["error"].startswith("interrupted by SIGUSR1") and "continue from it" in summary["error"]
     assert summary["checkpoint"]["step"] > 0 and summary["checkpoint"]["folder"] == "checkpoint"
-    run_in_process(SMALL, cut)
+    run_in_process(longer, cut)
     assert json.loads((cut / "run.json").read_text())["resumed_from_step"] == summary["checkpoint"]["step"]
     assert_same_run(whole, cut)
 

@@ -199,6 +199,31 @@ def test_frozen_bed_contact_kernel_gives_the_answers_of_pair_granular(tmp_path, 
         assert a["energy"][k] == pytest.approx(b["energy"][k], rel=1e-9, abs=1e-15)
 
 
+def test_a_frozen_beds_laws_see_one_rows_array_for_the_whole_run(tmp_path, monkeypatch):
+    """The laws keep what they derive from a rank's particles (the beam's runs of them, the contact
+    operator, the surface laws' values) by the identity of the rows array they are handed: on a
+    frozen bed it is one array from the first step to the last, across the output segments (a new
+    array with the same ids at each segment made every law build its cache again at every output)."""
+    seen: list[tuple] = []
+    start = LammpsEngine.start
+
+    def spying(self, folder):
+        self.laws = [(lambda s, law=law: (seen.append((s.rows, s.reach_rows)), law(s))[1], term, native)
+                     for law, term, native in self.laws]
+        return start(self, folder)
+
+    monkeypatch.setattr(LammpsEngine, "start", spying)
+    s = make_scene(bed={"length": 0.6e-3, "width": 0.4e-3, "thickness": 0.2e-3}, laser={"path": [[0.5e-3, 0.2e-3], [0.1e-3, 0.2e-3]], "radius": 100e-6},
+                   numerics={"timestep": 1e-4, "output_interval": 2e-4, "cooldown": 3e-4}, output={"figures": False})
+    summary = case.run(s, tmp_path / "c")
+    assert summary["status"] == "ok", summary.get("error")
+    assert summary["steps"] >= 3 * 2  # several segments
+    rows, reach = seen[0]
+    assert reach is not None  # the contacts are conducted in the callback, over ghost copies too
+    assert all(r is rows and g is reach for r, g in seen)
+    np.testing.assert_array_equal(np.sort(rows), np.arange(len(rows)))
+
+
 def test_the_laws_run_once_per_step_not_again_at_each_segments_setup(tmp_path, monkeypatch):
     """fix external also calls back during a run's setup, at a step already integrated: the laws
     are computed at each integrated step only, at that step's own time (they were computed once

@@ -13,6 +13,7 @@ term accumulates. Bookkeeping lives in per-atom properties, so LAMMPS reduces it
 carries it with atoms that move."""
 from __future__ import annotations
 
+import ctypes
 import signal
 import sys
 import threading
@@ -37,6 +38,7 @@ from ..base import Final, Segment
 from ..records import Guard, Tracker, fused_times, initial_segment
 from .mpi import all_agree, all_min, all_sum, barrier, mpi_rank, new_lammps, working_directory, world_size
 
+_ADDRESS_OF = ctypes.CFUNCTYPE(ctypes.c_void_p, ctypes.c_void_p, ctypes.c_char_p)
 TRACKED = ("tpeak", "tpeak_time", "tfused", "bad", "stored")  # slswf's own per-atom properties (run.lmp)
 # a step's outcome on a rank; the ranks take the smallest (a Ctrl-C on any rank stops all as one)
 STOP_INTERRUPTED, STOP_ERROR, STOP_FLAGGED, GO = 0, 1, 2, 3
@@ -74,11 +76,14 @@ class LammpsEngine:
         self._stack = ExitStack()
         self._last_step = 0
         self._views: tuple | None = None
+        self._rows_kept: dict[str, np.ndarray] = {}  # the rows last handed to the laws (see _kept)
+        self._stored_of: tuple | None = None  # (rows, capacity[rows], t_initial[rows]) for the stored heat
         self._flagged = False  # the guard flagged a particle (on some rank: its codes are in d_bad)
         self._error: BaseException | None = None  # the first exception raised in this rank's callback
         self._agreed = 0  # the last step whose outcome this rank has agreed with the others
         self._cfunc = None  # the ctypes function LAMMPS calls every step
         self._lammps_version: str | None = None
+        self._address_of = None  # set by _open
 
     @classmethod
     def refuse_scene(cls, scene) -> None:
@@ -121,21 +126,36 @@ class LammpsEngine:
         """This rank's state. On a frozen bed no atom changes rank and LAMMPS reallocates no
         per-atom array within a run, so the views and rows are kept, checked every step against
         the heat-flow array's address and the atom count; when atoms move they are taken anew."""
-        ex = self.lmp.numpy.extract_atom
-        hf = ex("heatflow")
-        nall = nlocal + (self.lmp.extract_setting("nghost") if self.reach else 0)
-        key = (nlocal, nall, hf.ctypes.data)
+        # the check through the library's own calls (about 1 us each), not the module's numpy
+        # wrappers (about 8 us each, every step)
+        handle = self.lmp.lmp
+        nall = nlocal + (self.lmp.lib.lammps_extract_setting(handle, b"nghost") if self.reach else 0)
+        key = (nlocal, nall, self._address_of(handle, b"heatflow"))
         if self._views is None or self.moving or self._views[0] != key:
+            ex = self.lmp.numpy.extract_atom
+            hf = ex("heatflow")
             tag = ex("id")
-            rows = np.asarray(tag[:nlocal], dtype=np.int64) - 1
+            rows = self._kept("rows", np.asarray(tag[:nlocal], dtype=np.int64) - 1)
             props = {p: ex(f"d_{p}")[:nlocal] for p in self.props}
             xyz = ex("x")[:nlocal] if self.moving else None
             temp_all = ex("temperature", nelem=nall)
-            reach = (np.asarray(ex("id", nelem=nall), dtype=np.int64) - 1, temp_all) if self.reach else (None, None)
+            reach = (self._kept("reach", np.asarray(ex("id", nelem=nall), dtype=np.int64) - 1), temp_all) if self.reach else (None, None)
             self._views = (key, rows, temp_all[:nlocal], hf[:nlocal], ex("rmass")[:nlocal], xyz, props, reach)
         _, rows, temp, hf_local, mass, xyz, props, (reach_rows, reach_temp) = self._views
         return StepState(rows=rows, temperature=temp, heatflow=hf_local, t=0.0, t_mid=0.0, dt=self.ts.dt, mass=mass, xyz=xyz,
                          props=props, reach_rows=reach_rows, reach_temperature=reach_temp)
+
+    def _kept(self, name: str, rows: np.ndarray) -> np.ndarray:
+        """`rows` as the array handed out before when it holds the same particles in the same order
+        (on a frozen bed: every segment's views after the first): the laws' caches of a rank's
+        particles are kept by that array's identity (the beam's runs of this rank, the contact
+        operator, the surface laws' values), and a new array with the same contents made every
+        one of them build itself again once per output on every rank, a few ms at 1e5 particles."""
+        old = self._rows_kept.get(name)
+        if old is not None and np.array_equal(old, rows):
+            return old
+        self._rows_kept[name] = rows
+        return rows
 
     def _register_callback(self) -> None:
         """fix slswf's per-step call, registered with LAMMPS' library directly: the lammps module's
@@ -270,6 +290,7 @@ class LammpsEngine:
         """Enter the case folder and start LAMMPS there (every rank)."""
         self._stack.enter_context(working_directory(Path(folder).resolve()))
         self.lmp = new_lammps(log=log)
+        self._views, self._rows_kept = None, {}  # of no earlier instance
         self.ranks = self.lmp.extract_setting("world_size")
         rank = self.lmp.extract_setting("world_rank")
         if (rank, self.ranks) != (self.rank, world_size()):
@@ -277,6 +298,9 @@ class LammpsEngine:
                            f"{self.ranks}: the launcher's MPI is not the one LAMMPS was built with (the mpich wheel's); "
                            f"launch with its mpiexec, or srun --mpi=pmi2")
         self._lammps_version = str(self.lmp.version())
+        # lammps_extract_atom as an address: a prototype of our own, since the module sets that
+        # function's result type anew at each of its calls
+        self._address_of = _ADDRESS_OF(("lammps_extract_atom", self.lmp.lib))
 
     def _initialise(self) -> None:
         """Per-particle start values on this rank's atoms (the deck set the uniform preheat)."""
@@ -295,10 +319,15 @@ class LammpsEngine:
 
     def advance(self, steps: int) -> Segment:
         lmp = self.lmp
-        self._views = None  # a run's setup may reallocate per-atom arrays
+        # a run with LAMMPS' setup (the first; every run of a moving bed) may move atoms between
+        # ranks and reallocate their arrays: the views are taken anew. A frozen bed's later runs
+        # ('pre no') move and reallocate nothing, and keep them (still checked every step).
+        setup = not self._runs or self.moving
+        if setup:
+            self._views = None
         try:
             with self._ctrl_c_recorded():
-                lmp.command(f"run {steps}" + (" pre no post no" if self._runs and not self.moving else " post no"))
+                lmp.command(f"run {steps}" + (" post no" if setup else " pre no post no"))
             self._runs += 1
         except Exception as e:  # LAMMPS errors: lost atoms, bad input it found itself
             if isinstance(self._error, KeyboardInterrupt):  # a Ctrl-C in the same run comes first
@@ -362,13 +391,15 @@ class LammpsEngine:
         """Cumulative energies now, summed over all ranks by LAMMPS (collective)."""
         lmp, model = self.lmp, self.model
         nlocal = lmp.extract_setting("nlocal")
-        self._views = None
         s = self._state(nlocal)
         s.t = self.step * self.ts.dt
         if self.storage is not None:
             s.props["stored"][:] = self.storage.stored(s)
         else:
-            s.props["stored"][:] = model.capacity[s.rows] * (s.temperature - model.t_initial[s.rows])
+            if self._stored_of is None or self._stored_of[0] is not s.rows:  # this rank's C_i and T0_i, once per set of rows
+                self._stored_of = (s.rows, model.capacity[s.rows], model.t_initial[s.rows])
+            _, capacity, t0 = self._stored_of
+            s.props["stored"][:] = capacity * (s.temperature - t0)
         n = 1 + len(self.terms)  # compute reduce gives a scalar for one input, a vector for more
         sums = [lmp.extract_compute("ledger", 0, 0)] if n == 1 else [lmp.extract_compute("ledger", 0, 1)[i] for i in range(n)]
         return Segment(time=s.t, energies=dict(zip(self.terms, sums[1:])), stored=sums[0],
@@ -382,7 +413,6 @@ class LammpsEngine:
             lmp.command(f"write_dump all custom dump.lammpstrj {FULL_DUMP} modify {FULL_DUMP_MODIFY} append yes")
         # the last temperatures are seen by no further callback
         nlocal = lmp.extract_setting("nlocal")
-        self._views = None
         s = self._state(nlocal)
         p = s.props
         self._flagged |= self.guard.flag(s.temperature, p["bad"])
