@@ -117,10 +117,25 @@ def run_deck(model: Model, ts: Timestep, version: str = "") -> str:
         comm_modify="comm_modify     vel yes\n" if ghost_velocities(model) else "",
         effects_block=effects_block(model), dump=dump, ledger_properties=props, ledger_columns=columns,
         atom_style=atom_style, read_data=read_data, processors=processor_grid(s),
-        newton="newton          off on  # pairs: each rank has its atoms' whole heat flow when the callback reads it\n"
-        if any(e.storage(model) is not None for e in model.effects) else "",
+        newton=newton_line(model),
     )
 
+
+
+def newton_line(model) -> str:
+    """LAMMPS' `newton` for the run. Pairs off where a rank must hold each of its atoms' whole heat
+    flow when the callback reads it (a storage model), and where the callback conducts the
+    contacts (pair zero computes nothing in pairs). Bonds off too, unless the atom style has bonds
+    (sintering's): with both off LAMMPS no longer sends every ghost atom's force and torque back
+    to its owner at every step (all zero here), one of the step's exchanges between ranks, and a
+    wait for the other rank, fewer."""
+    storage = any(e.storage(model) is not None for e in model.effects)
+    if not (storage or model.contacts_in_callback):
+        return ""
+    why = "each rank has its atoms' whole heat flow when the callback reads it" if storage else "pair zero computes nothing"
+    if model.atom_style != "sphere":  # bpm/sphere: bonds
+        return f"newton          off on  # pairs: {why}; bonds on\n"
+    return f"newton          off  # pairs: {why}; both off: no ghost's force goes back to its owner at each step\n"
 
 
 def resume_deck(deck: str, restart: str) -> str:

@@ -113,6 +113,24 @@ def test_frozen_bed_deck_computes_no_contact_forces():
     assert "pair_style      zero" in text and "comm_modify     vel yes" in text.splitlines()  # bond bpm/rotational reads them
 
 
+def newton_of(text: str) -> str | None:
+    lines = [ln.split("#")[0].split()[1:] for ln in text.splitlines() if ln.startswith("newton ")]
+    return " ".join(lines[0]) if lines else None
+
+
+def test_newton_is_off_where_pairs_compute_nothing_or_a_storage_model_reads_the_heat_flow():
+    """A frozen bed whose contacts the callback conducts (pair zero), or any bed with a storage model
+    (melting), turns pair newton off; without bonds, bond newton too, so that LAMMPS sends no
+    ghost's force back to its owner at every step (force->newton is either flag). Bonds keep it
+    on; pair granular on a bed without a storage model keeps LAMMPS' default."""
+    assert newton_of(deck_for(small())) == "off"
+    assert newton_of(deck_for(small(effects=effects(*DEFAULT_ON, "melting")))) == "off"
+    assert newton_of(deck_for(small(effects=effects("conduction", "laser", "sintering")))) == "off on"
+    assert newton_of(deck_for(small(numerics={"frozen_contacts": "lammps"}))) is None
+    assert newton_of(deck_for(small(effects=effects("conduction", "mechanics")))) is None
+    assert newton_of(deck_for(small(effects=effects("conduction", "mechanics", "melting")))) == "off"
+
+
 def test_mechanics_deck_integrates_and_rebuilds_neighbours():
     text = deck_for(small(effects=effects("conduction", "mechanics")))
     assert "fix             integrate all nve/sphere" in text and "fix             gravity" in text
