@@ -132,7 +132,8 @@ def newton_line(model) -> str:
     storage = any(e.storage(model) is not None for e in model.effects)
     if not (storage or model.contacts_in_callback):
         return ""
-    why = "each rank has its atoms' whole heat flow when the callback reads it" if storage else "pair zero computes nothing"
+    why = ("each rank has its atoms' whole heat flow when the callback reads it" if storage
+           else "no pair force or heat is computed (the callback conducts)")
     if model.atom_style != "sphere":  # bpm/sphere: bonds
         return f"newton          off on  # pairs: {why}; bonds on\n"
     return f"newton          off  # pairs: {why}; both off: no ghost's force goes back to its owner at each step\n"

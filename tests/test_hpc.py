@@ -194,6 +194,22 @@ def test_two_ranks_give_the_result_of_one(tmp_path):
     assert (tb["peak_temperature_K"] - ta["peak_temperature_K"]).abs().max() < 1e-9 * ta["peak_temperature_K"].max()
 
 
+def test_a_frozen_bed_that_sinters_gives_on_two_ranks_the_result_of_one(tmp_path):
+    """Sintering on a frozen bed: create_bonds between segments rebuilds LAMMPS' special lists,
+    which drops every ghost atom, and a run without setup then left each rank without the ghost
+    copies its contacts read ("not within this rank's reach" at the first output with a bond, on
+    2 ranks). The run after an effect's command sets up again."""
+    args = [*SMALL, "--set", "effects.sintering=true", "--set", "numerics.output_interval=2e-4"]
+    res = CliRunner().invoke(main, ["run", "--quiet", "--out", str(tmp_path / "one"), *args])
+    assert res.exit_code == 0, res.output + res.stderr
+    a = json.loads((tmp_path / "one" / "summary.json").read_text())
+    b = rerun_on_two_ranks(tmp_path / "one", tmp_path / "two")
+    assert b["status"] == "ok" and b["ranks"] == 2, b.get("error")
+    assert a["sintering"]["bonds"] > 0 and b["sintering"] == a["sintering"]
+    assert b["peak_temperature_K"] == pytest.approx(a["peak_temperature_K"], rel=1e-9)
+    assert b["energy"]["stored_J"] == pytest.approx(a["energy"]["stored_J"], rel=1e-9)
+
+
 ON_RANK_1 = """
 import os, runpy, signal, sys
 from slswf.effects.convection import Convection

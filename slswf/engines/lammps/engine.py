@@ -77,6 +77,7 @@ class LammpsEngine:
         self._last_step = 0
         self._views: tuple | None = None
         self._rows_kept: dict[str, np.ndarray] = {}  # the rows last handed to the laws (see _kept)
+        self._set_up_again = False  # a command between segments: the next run does LAMMPS' setup
         self._stored_of: tuple | None = None  # (rows, capacity[rows], t_initial[rows]) for the stored heat
         self._flagged = False  # the guard flagged a particle (on some rank: its codes are in d_bad)
         self._error: BaseException | None = None  # the first exception raised in this rank's callback
@@ -113,6 +114,9 @@ class LammpsEngine:
 
     def command(self, text: str) -> None:
         self.lmp.command(text)
+        # e.g. sintering's create_bonds, which rebuilds the special lists and with them drops every
+        # ghost atom (LAMMPS' Special): the next run sets up again, which makes them anew
+        self._set_up_again = True
 
     def barrier(self) -> None:
         barrier()
@@ -319,12 +323,16 @@ class LammpsEngine:
 
     def advance(self, steps: int) -> Segment:
         lmp = self.lmp
-        # a run with LAMMPS' setup (the first; every run of a moving bed) may move atoms between
-        # ranks and reallocate their arrays: the views are taken anew. A frozen bed's later runs
-        # ('pre no') move and reallocate nothing, and keep them (still checked every step).
-        setup = not self._runs or self.moving
+        # a run with LAMMPS' setup (the first; every run of a moving bed; the first after an
+        # effect's command between segments) may move atoms between ranks and reallocate their
+        # arrays: the views are taken anew. A frozen bed's other runs ('pre no': no exchange, no
+        # borders, no sort) keep them (still checked every step: the atom and ghost counts and
+        # the heat flow's address). Between runs, write_restart exchanges and makes the ghosts
+        # again, in the same order on a bed that has not moved.
+        setup = not self._runs or self.moving or self._set_up_again
         if setup:
             self._views = None
+        self._set_up_again = False
         try:
             with self._ctrl_c_recorded():
                 lmp.command(f"run {steps}" + (" post no" if setup else " pre no post no"))
