@@ -2,7 +2,8 @@
  * the peak tracking over every particle of a rank, the beam's split over the runs of pixels under
  * it (into every particle, or into those it reaches only), and adding a surface law's heat where it
  * is not zero, in C so that each is one or two passes
- * over memory instead of numpy's several, with no temporary arrays. Built at first use by slswf/core/native.py
+ * over memory instead of numpy's several, with no temporary arrays; and the ray cast of what the
+ * beam sees from above, which a moving bed casts again at every output. Built at first use by slswf/core/native.py
  * with the machine's C compiler and loaded with ctypes; without a compiler slswf runs the same
  * operations in numpy. Each kernel does numpy's floating-point operations, in the same order, on
  * the same operands, so that both give the same numbers to the bit (tests/test_native.py). Only the
@@ -128,4 +129,43 @@ void slswf_arithmetic(double x, double y, double big, double nan_value, double *
     const double s = big + 1.0;
     out[1] = s + -big;
     out[2] = nan_value != nan_value ? 1.0 : 0.0;
+}
+
+/* geometry.ray_cast: the owner of each pixel seen from above. For every pixel centre inside a
+ * sphere's disc, the height where the vertical ray meets the sphere, z + sqrt(r^2 - rho^2); the
+ * highest hit owns the pixel, of equal heights the larger index (the spheres in index order, a
+ * later one taking ties). numpy's operations on the same operands: the pixel centre
+ * (ix + 0.5) h - x, rho^2 = dx dx + dy dy, inside where rho^2 <= r r. Each sphere's own square of
+ * pixels around its centre's pixel holds every pixel of its disc (numpy takes one square for a
+ * chunk of spheres, the largest's: the extra pixels are outside). The caller passes finite
+ * centres and positive radii only; owner and best_z hold nx * ny pixels (flat: ix * ny + iy). */
+void slswf_ray_cast(const double *xyz, const double *r, int64_t n, double h, int64_t nx, int64_t ny,
+                    double *best_z, int64_t *owner) {
+    for (int64_t p = 0; p < nx * ny; p++) {
+        best_z[p] = -INFINITY;
+        owner[p] = -1;
+    }
+    for (int64_t i = 0; i < n; i++) {
+        const double x = xyz[3 * i], y = xyz[3 * i + 1], z = xyz[3 * i + 2], r2 = r[i] * r[i];
+        const int64_t half = (int64_t)ceil(r[i] / h) + 1;
+        const int64_t cx = (int64_t)floor(x / h), cy = (int64_t)floor(y / h);
+        const int64_t ix0 = cx - half < 0 ? 0 : cx - half, ix1 = cx + half >= nx ? nx - 1 : cx + half;
+        const int64_t iy0 = cy - half < 0 ? 0 : cy - half, iy1 = cy + half >= ny ? ny - 1 : cy + half;
+        for (int64_t ix = ix0; ix <= ix1; ix++) {
+            const double dx = ((double)ix + 0.5) * h - x;
+            for (int64_t iy = iy0; iy <= iy1; iy++) {
+                const double dy = ((double)iy + 0.5) * h - y;
+                const double rho2 = dx * dx + dy * dy;
+                if (!(rho2 <= r2))
+                    continue;
+                const double d = r2 - rho2;
+                const double zhit = z + sqrt(d > 0.0 ? d : 0.0);
+                const int64_t p = ix * ny + iy;
+                if (zhit >= best_z[p]) {
+                    best_z[p] = zhit;
+                    owner[p] = i;
+                }
+            }
+        }
+    }
 }

@@ -17,6 +17,7 @@ from slswf import case
 from slswf.core import native
 from slswf.core import deposition
 from slswf.core.deposition import deposit
+from slswf.core.geometry import Grid, ray_cast, ray_cast_numpy
 from slswf.effects import Sparse, dense
 from slswf.effects.laser import SurfaceExposure
 from slswf.engines import build_bed
@@ -205,6 +206,32 @@ def test_the_beams_split_in_c_is_numpys_to_the_bit(kernels_on, on_rank):
         assert not runs.acc.any() and not runs.mark.any()  # left zeroed for the next step
         q_again, _, _ = c_way.split_separable(i0, i1, j0, j1, gx[::-1].copy(), gy, rows, sparse=True)
         assert dense(q, len(a_np)).tobytes() == a_np.tobytes()  # a Sparse is the caller's: the next split leaves it
+
+
+@needs_cc
+def test_the_ray_cast_in_c_is_numpys_to_the_bit(kernels_on):
+    """What the beam sees from above: the kernel gives numpy's owners on polydisperse beds with
+    spheres over the grid's edges, centres on pixel corners and exact ties (a sphere twice: the
+    larger index owns), whatever numpy's chunk; non-finite centres and empty beds take numpy's way."""
+    rng = np.random.default_rng(7)
+    g = Grid.for_bed(1e-3, 0.7e-3, 20e-6)
+    for trial in range(12):
+        n = int(rng.integers(1, 300))
+        r = rng.uniform(20e-6, 80e-6, n)
+        xyz = np.c_[rng.uniform(-0.1e-3, 1.1e-3, n), rng.uniform(-0.1e-3, 0.8e-3, n), rng.uniform(0.0, 0.3e-3, n)]
+        if trial % 3 == 0:
+            xyz, r = np.r_[xyz, xyz[: n // 2 + 1]], np.r_[r, r[: n // 2 + 1]]
+        if trial % 4 == 0:
+            xyz[:, :2] = np.round(xyz[:, :2] / g.h) * g.h
+        c_way = ray_cast(g, xyz, r)
+        assert np.array_equal(c_way, ray_cast_numpy(g, xyz, r, chunk=int(rng.integers(1, 60))))
+        assert (c_way >= 0).any() and (c_way == -1).any()
+    twice = ray_cast(g, np.array([[0.5e-3, 0.35e-3, 0.1e-3]] * 2), np.array([50e-6] * 2))
+    assert set(np.unique(twice).tolist()) == {-1, 1}
+    xyz[0, 2] = np.nan
+    with np.errstate(invalid="ignore"):  # numpy's maximum of a NaN height
+        assert np.array_equal(ray_cast(g, xyz, r), ray_cast_numpy(g, xyz, r))
+    assert (ray_cast(g, np.zeros((0, 3)), np.zeros(0)) == -1).all()
 
 
 @needs_cc

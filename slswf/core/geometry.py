@@ -9,6 +9,8 @@ from typing import Any, Callable
 import numpy as np
 from scipy.spatial import QhullError, Voronoi, cKDTree
 
+from . import native
+
 
 @dataclass(frozen=True)
 class Grid:
@@ -64,10 +66,26 @@ def ray_cast(grid: Grid, xyz: np.ndarray, r: np.ndarray, chunk: int = 20000) -> 
 
     A vertical ray at pixel centre hits sphere i at height z_i + sqrt(r_i^2 - rho^2); the owner is
     the highest hit, so shadowed particles (and shadowed parts of particles) see nothing; of equal
-    heights the larger index. Per chunk of `chunk` particles, each pixel's highest hit comes from
-    one maximum per pixel, not a sort of the hits (0.6 s of an N log N sort per 20 000 particles
-    at 1e5: 1.85 s against 6.1 s for the bed of 99 405), and joins the highest so far.
-    """
+    heights the larger index. In C where the kernels are built (`slswf_ray_cast`, one pass over
+    each sphere's pixels: a moving bed's beam casts it again at every output, 71 ms of numpy for
+    the Table 1 bed), for finite centres and positive radii; else numpy (`ray_cast_numpy`), with
+    the same owners to the bit (tests/test_native.py)."""
+    lib = native.kernels()
+    xyz, r = np.asarray(xyz, dtype=np.float64), np.asarray(r, dtype=np.float64)
+    if lib is None or not len(r) or xyz.shape != (len(r), 3) or not (np.isfinite(xyz).all() and np.isfinite(r).all() and (r > 0).all()):
+        return ray_cast_numpy(grid, xyz, r, chunk)
+    xyz, r = np.ascontiguousarray(xyz), np.ascontiguousarray(r)
+    npx = grid.nx * grid.ny
+    best_z, owner = np.empty(npx), np.empty(npx, dtype=np.int64)
+    lib.slswf_ray_cast(native.address(xyz), native.address(r), len(r), grid.h, grid.nx, grid.ny, native.address(best_z),
+                       native.address(owner, np.int64))
+    return owner.reshape(grid.nx, grid.ny)
+
+
+def ray_cast_numpy(grid: Grid, xyz: np.ndarray, r: np.ndarray, chunk: int = 20000) -> np.ndarray:
+    """ray_cast in numpy. Per chunk of `chunk` particles, each pixel's highest hit comes from one
+    maximum per pixel, not a sort of the hits (0.6 s of an N log N sort per 20 000 particles at
+    1e5: 1.85 s against 6.1 s for the bed of 99 405), and joins the highest so far."""
     npx = grid.nx * grid.ny
     best_z = np.full(npx, -np.inf)
     owner = np.full(npx, -1, dtype=np.int64)

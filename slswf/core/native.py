@@ -58,6 +58,8 @@ _SIGNATURES = {
                                             ctypes.c_void_p]),
     "slswf_deposit_remove": (None, [ctypes.c_void_p, ctypes.c_int64]),
     "slswf_deposit_centres": (None, [ctypes.c_void_p, ctypes.c_void_p]),
+    "slswf_ray_cast": (None, [ctypes.c_void_p, ctypes.c_void_p, ctypes.c_int64, ctypes.c_double, ctypes.c_int64, ctypes.c_int64,
+                               ctypes.c_void_p, ctypes.c_void_p]),
     "slswf_laser_runs": (None, [ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_int64, ctypes.c_int64,
                                  ctypes.c_void_p, ctypes.c_void_p, ctypes.c_double, ctypes.c_void_p, ctypes.c_int64, ctypes.c_void_p]),
 }
