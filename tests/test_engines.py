@@ -224,6 +224,38 @@ def test_a_frozen_beds_laws_see_one_rows_array_for_the_whole_run(tmp_path, monke
     np.testing.assert_array_equal(np.sort(rows), np.arange(len(rows)))
 
 
+def test_a_moving_beds_views_are_taken_anew_when_lammps_reorders_its_atoms(tmp_path, monkeypatch):
+    """On a moving bed the views into LAMMPS' arrays are kept from step to step while the atoms'
+    ids are those they were taken with; LAMMPS moves and reorders atoms when it builds its
+    neighbour lists again, without changing the atom count or reallocating, and the next state
+    must then follow the atoms (here two ids swapped in LAMMPS' own array, and back)."""
+    seen: list[tuple] = []
+    advance = LammpsEngine.advance
+
+    def checking(self, steps):
+        segment = advance(self, steps)
+        if not seen:
+            nlocal = self.lmp.extract_setting("nlocal")
+            first = self._state(nlocal)
+            kept = self._state(nlocal).rows is first.rows  # nothing moved: the same views
+            ids = self.lmp.numpy.extract_atom("id")
+            ids[[0, 1]] = ids[[1, 0]]
+            swapped = self._state(nlocal)
+            ids[[0, 1]] = ids[[1, 0]]
+            seen.append((first.rows.copy(), kept, swapped.rows.copy(), self._state(nlocal).rows.copy()))
+        return segment
+
+    monkeypatch.setattr(LammpsEngine, "advance", checking)
+    s = make_scene(bed={"length": 0.4e-3, "width": 0.4e-3, "thickness": 0.2e-3}, laser={"path": [[0.3e-3, 0.2e-3], [0.1e-3, 0.2e-3]]},
+                   effects=effects("conduction", "laser", "mechanics"), output={"figures": False}, numerics={"cooldown": 0.0})
+    summary = case.run(s, tmp_path / "c")
+    assert summary["status"] == "ok", summary.get("error")
+    (first, kept, swapped, back), = seen
+    assert kept
+    assert swapped[0] == first[1] and swapped[1] == first[0] and np.array_equal(swapped[2:], first[2:])
+    np.testing.assert_array_equal(back, first)
+
+
 def test_the_laws_run_once_per_step_not_again_at_each_segments_setup(tmp_path, monkeypatch):
     """fix external also calls back during a run's setup, at a step already integrated: the laws
     are computed at each integrated step only, at that step's own time (they were computed once

@@ -78,6 +78,7 @@ class LammpsEngine:
         self._views: tuple | None = None
         self._rows_kept: dict[str, np.ndarray] = {}  # the rows last handed to the laws (see _kept)
         self._set_up_again = False  # a command between segments: the next run does LAMMPS' setup
+        self._ids = self._ids_seen = np.zeros(0, dtype=np.int32)  # this rank's atom ids: a view, and as the views were taken
         self._stored_of: tuple | None = None  # (rows, capacity[rows], t_initial[rows]) for the stored heat
         self._flagged = False  # the guard flagged a particle (on some rank: its codes are in d_bad)
         self._error: BaseException | None = None  # the first exception raised in this rank's callback
@@ -127,18 +128,23 @@ class LammpsEngine:
     # -- the per-step callback ---------------------------------------------------------------------
 
     def _state(self, nlocal: int) -> StepState:
-        """This rank's state. On a frozen bed no atom changes rank and LAMMPS reallocates no
-        per-atom array within a run, so the views and rows are kept, checked every step against
-        the heat-flow array's address and the atom count; when atoms move they are taken anew."""
+        """This rank's state: views into LAMMPS' per-atom arrays, kept while they are valid. LAMMPS
+        reallocates every per-atom array together, when its capacity (nmax) changes, and moves
+        atoms between ranks and reorders them only when it builds its neighbour lists again; a
+        frozen bed builds them once, at its first run's setup. So the views are checked every step
+        against the atom, ghost and capacity counts and the heat flow's address, and on a moving
+        bed against the atoms' ids as well (taken anew when LAMMPS has moved or reordered them)."""
         # the check through the library's own calls (about 1 us each), not the module's numpy
         # wrappers (about 8 us each, every step)
-        handle = self.lmp.lmp
-        nall = nlocal + (self.lmp.lib.lammps_extract_setting(handle, b"nghost") if self.reach else 0)
-        key = (nlocal, nall, self._address_of(handle, b"heatflow"))
-        if self._views is None or self.moving or self._views[0] != key:
+        handle, lib = self.lmp.lmp, self.lmp.lib
+        nall = nlocal + (lib.lammps_extract_setting(handle, b"nghost") if self.reach else 0)
+        key = (nlocal, nall, lib.lammps_extract_setting(handle, b"nmax"), self._address_of(handle, b"heatflow"))
+        if self._views is None or self._views[0] != key or (self.moving and not np.array_equal(self._ids, self._ids_seen)):
             ex = self.lmp.numpy.extract_atom
             hf = ex("heatflow")
             tag = ex("id")
+            self._ids = tag[:nlocal]  # a view: valid while the capacity is the same
+            self._ids_seen = self._ids.copy()
             rows = self._kept("rows", np.asarray(tag[:nlocal], dtype=np.int64) - 1)
             props = {p: ex(f"d_{p}")[:nlocal] for p in self.props}
             xyz = ex("x")[:nlocal] if self.moving else None
