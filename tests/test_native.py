@@ -232,6 +232,8 @@ def test_the_ray_cast_in_c_is_numpys_to_the_bit(kernels_on):
     with np.errstate(invalid="ignore"):  # numpy's maximum of a NaN height
         assert np.array_equal(ray_cast(g, xyz, r), ray_cast_numpy(g, xyz, r))
     assert (ray_cast(g, np.zeros((0, 3)), np.zeros(0)) == -1).all()
+    with pytest.raises(MemoryError):  # a disc of 4e10 pixels: numpy's error, not hours of a C loop
+        ray_cast(g, np.array([[0.5e-3, 0.35e-3, 0.1e-3]]), np.array([1e5 * g.h]))
 
 
 @needs_cc

@@ -67,12 +67,13 @@ def ray_cast(grid: Grid, xyz: np.ndarray, r: np.ndarray, chunk: int = 20000) -> 
     A vertical ray at pixel centre hits sphere i at height z_i + sqrt(r_i^2 - rho^2); the owner is
     the highest hit, so shadowed particles (and shadowed parts of particles) see nothing; of equal
     heights the larger index. In C where the kernels are built (`slswf_ray_cast`, one pass over
-    each sphere's pixels: a moving bed's beam casts it again at every output, 71 ms of numpy for
-    the Table 1 bed), for finite centres and positive radii; else numpy (`ray_cast_numpy`), with
-    the same owners to the bit (tests/test_native.py)."""
+    each sphere's pixels: a moving bed's beam casts it again at every output, 2.6 ms against 66 ms
+    of numpy for the Table 1 bed), for finite centres and positive radii of less than 1e5 pixels;
+    else numpy (`ray_cast_numpy`), with the same owners to the bit (tests/test_native.py)."""
     lib = native.kernels()
     xyz, r = np.asarray(xyz, dtype=np.float64), np.asarray(r, dtype=np.float64)
-    if lib is None or not len(r) or xyz.shape != (len(r), 3) or not (np.isfinite(xyz).all() and np.isfinite(r).all() and (r > 0).all()):
+    if (lib is None or not len(r) or xyz.shape != (len(r), 3) or not (np.isfinite(xyz).all() and np.isfinite(r).all() and (r > 0).all())
+            or float(r.max()) >= 1e5 * grid.h):  # a disc of 1e10 pixels: numpy's memory error, not a C loop for hours
         return ray_cast_numpy(grid, xyz, r, chunk)
     xyz, r = np.ascontiguousarray(xyz), np.ascontiguousarray(r)
     npx = grid.nx * grid.ny

@@ -128,12 +128,14 @@ class LammpsEngine:
     # -- the per-step callback ---------------------------------------------------------------------
 
     def _state(self, nlocal: int) -> StepState:
-        """This rank's state: views into LAMMPS' per-atom arrays, kept while they are valid. LAMMPS
-        reallocates every per-atom array together, when its capacity (nmax) changes, and moves
-        atoms between ranks and reorders them only when it builds its neighbour lists again; a
-        frozen bed builds them once, at its first run's setup. So the views are checked every step
-        against the atom, ghost and capacity counts and the heat flow's address, and on a moving
-        bed against the atoms' ids as well (taken anew when LAMMPS has moved or reordered them)."""
+        """This rank's state: views into LAMMPS' per-atom arrays, kept while they are valid. Within
+        a run LAMMPS reallocates the per-atom arrays only when it grows their capacity (nmax; a
+        setup, e.g. read_data's, may reallocate at the same capacity: a run with setup takes the
+        views anew, see advance), and moves atoms between ranks and reorders them only when it
+        builds its neighbour lists again, which a frozen bed does at a setup only. So the views are
+        checked every step against the atom, ghost and capacity counts and the heat flow's
+        address, and on a moving bed against the atoms' ids as well (taken anew when LAMMPS has
+        moved or reordered them)."""
         # the check through the library's own calls (about 1 us each), not the module's numpy
         # wrappers (about 8 us each, every step)
         handle, lib = self.lmp.lmp, self.lmp.lib
