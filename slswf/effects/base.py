@@ -87,7 +87,7 @@ def dense(q: "np.ndarray | Sparse", n: int) -> np.ndarray:
 
 class OnRank:
     """`values` (by bed particle) for a rank's particles, `values[rows]`, gathered again only when
-    the engine hands a new `rows` array (on a frozen bed: once per run, not every step or output)."""
+    the engine hands a new `rows` array (on a frozen bed: once per case, not every step or output)."""
 
     def __init__(self, values: np.ndarray):
         self.values = np.asarray(values)

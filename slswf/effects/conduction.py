@@ -39,7 +39,7 @@ class ContactHeat:
     takes the contacts of its own particles whole, its neighbours on other ranks read from its
     ghost copies (newton off for this heat: nothing waits in a ghost for a reverse communication).
     The operator (a sparse matrix of this rank's rows against the particles it can reach, the
-    diagonal included) is built when the particles a rank holds change: on a frozen bed once per run."""
+    diagonal included) is built when the particles a rank holds change: on a frozen bed once per case."""
 
     def __init__(self, model):
         self.pairs, self.h, self.n = model.pairs, np.asarray(model.contact_conductance, float), model.bed.n

@@ -160,9 +160,9 @@ class LammpsEngine:
     def _kept(self, name: str, rows: np.ndarray) -> np.ndarray:
         """`rows` as the array handed out before when it holds the same particles in the same order
         (on a frozen bed: every segment's views after the first): the laws' caches of a rank's
-        particles are kept by that array's identity (the beam's runs of this rank, the contact
-        operator, the surface laws' values), and a new array with the same contents made every
-        one of them build itself again once per output on every rank, a few ms at 1e5 particles."""
+        particles are kept by that array's identity (the beam's runs of this rank and the surface
+        laws' values, built again, and the contact operator, compared again, when a new array with
+        the same contents came: once per output on every rank, a few ms at 1e5 particles)."""
         old = self._rows_kept.get(name)
         if old is not None and np.array_equal(old, rows):
             return old
