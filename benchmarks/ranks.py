@@ -24,21 +24,23 @@ from throughput import lattice_case
 
 
 def step_times(s, b, folder, repeats: int) -> dict[int, list[float]]:
-    """{ranks: ms per step of each repeat} of scene s: prepared once, then run `repeats` times on
-    one rank in this process and on two from a copy of that folder under mpiexec, interleaved (one
-    rank, two ranks, one rank, ...), so that a change in the machine's load falls on both."""
-    one = folder.with_name(folder.name + "-1rank")
-    prepared = case.prepare(s, bed=b)
+    """{ranks: ms per step of each repeat} of scene s: its case folder made once in this process,
+    then run `repeats` times from a copy under mpiexec on one rank and on two, interleaved (one
+    rank, two ranks, one rank, ...), so that a change in the machine's load falls on both and both
+    run in a fresh process alike (a one-rank run in this process, which had made the bed and the
+    folder, varied more than the two-rank runs: 1.8-3.2 against 1.3-1.5 ms a step in one run)."""
+    made = folder.with_name(folder.name + "-case")
+    shutil.rmtree(made, ignore_errors=True)
+    summ = case.run(s, made, bed=b, prepared=case.prepare(s, bed=b))
+    assert summ["status"] == "ok", summ["error"]
+    runs = {1: folder.with_name(folder.name + "-1rank"), 2: folder}
     out: dict[int, list[float]] = {1: [], 2: []}
     for _ in range(repeats):
-        shutil.rmtree(one, ignore_errors=True)
-        summ = case.run(s, one, bed=b, prepared=prepared)
-        assert summ["status"] == "ok", summ["error"]
-        out[1].append(loop_ms_per_step(one))
-        run_copy_under_mpiexec(one, folder, 2, ["-m", "slswf.hpc.task"])
-        got = json.loads((folder / "summary.json").read_text())
-        assert got["status"] == "ok" and got["ranks"] == 2, got
-        out[2].append(loop_ms_per_step(folder))
+        for ranks, into in runs.items():
+            run_copy_under_mpiexec(made, into, ranks, ["-m", "slswf.hpc.task"])
+            got = json.loads((into / "summary.json").read_text())
+            assert got["status"] == "ok" and got["ranks"] == ranks, got
+            out[ranks].append(loop_ms_per_step(into))
         echo(f"{b.n} particles: 1 rank {out[1][-1]:.3f} ms, 2 ranks {out[2][-1]:.3f} ms per step")
     return out
 
