@@ -288,6 +288,10 @@ class LammpsEngine:
     def checkpoint(self, into: Path) -> dict:
         """Write the LAMMPS restart into `into` (collective); the engine's part of state.json."""
         self.lmp.command(f"write_restart {Path(into).name}/restart.lammps")
+        # write_restart exchanges atoms and makes the ghosts again: on a bed that has not moved in
+        # the same order, but the views (the ghosts' ids among them) are taken anew rather than
+        # trusted to that (the rows keep their identity if they are the same, see _kept)
+        self._views = None
         return {"step": self.step, "side": self._side_totals(), "atoms": self.n_total}
 
     def _side_totals(self) -> dict[str, float]:
@@ -335,8 +339,7 @@ class LammpsEngine:
         # effect's command between segments) may move atoms between ranks and reallocate their
         # arrays: the views are taken anew. A frozen bed's other runs ('pre no': no exchange, no
         # borders, no sort) keep them (still checked every step: the atom and ghost counts and
-        # the heat flow's address). Between runs, write_restart exchanges and makes the ghosts
-        # again, in the same order on a bed that has not moved.
+        # the heat flow's address); a checkpoint between runs drops them (see checkpoint).
         setup = not self._runs or self.moving or self._set_up_again
         if setup:
             self._views = None
