@@ -9,7 +9,7 @@ import importlib
 import pkgutil
 from typing import Any
 
-from .base import (Effect, EngineAccess, Law, Limit, LimitContext, SegmentWork, Sparse, StepState, Storage, dense,
+from .base import (Effect, EngineAccess, Law, Limit, LimitContext, OnRank, SegmentWork, Sparse, StepState, Storage, dense,
                    fusion_temperature_of, thermal_limit)
 
 
@@ -65,4 +65,4 @@ def record_cut(scene: Any) -> float:
 
 
 __all__ = ["REGISTRY", "NAMES", "LEDGER_TERMS", "LOSSES", "SOURCES", "SIDE_TERMS", "LEDGER_COLUMNS", "Effect", "EngineAccess",
-           "Law", "Limit", "LimitContext", "SegmentWork", "Sparse", "StepState", "Storage", "dense", "enabled", "fusion_temperature", "record_cut", "record_threshold", "thermal_limit"]
+           "Law", "Limit", "LimitContext", "OnRank", "SegmentWork", "Sparse", "StepState", "Storage", "dense", "enabled", "fusion_temperature", "record_cut", "record_threshold", "thermal_limit"]

@@ -31,7 +31,7 @@ from ...casefolder import atomic_write
 from ...core.errors import RunError
 from ...core.native import fits, kernels
 from ...deck import DATA_FILES, FULL_DUMP, FULL_DUMP_MODIFY, MELT_RECORD, effect_properties, ledger_terms, melt_record_modify, resume_deck, run_deck
-from ...effects import REGISTRY, Sparse, StepState
+from ...effects import REGISTRY, OnRank, Sparse, StepState
 from ...model import Model
 from ...stability import Timestep
 from ..base import Final, Segment
@@ -79,7 +79,8 @@ class LammpsEngine:
         self._rows_kept: dict[str, np.ndarray] = {}  # the rows last handed to the laws (see _kept)
         self._set_up_again = False  # a command between segments: the next run does LAMMPS' setup
         self._ids = self._ids_seen = np.zeros(0, dtype=np.int32)  # this rank's atom ids: a view, and as the views were taken
-        self._stored_of: tuple | None = None  # (rows, capacity[rows], t_initial[rows]) for the stored heat
+        # this rank's C_i and T0_i for the stored heat, taken again only for a new rows array
+        self._capacity, self._t_initial = OnRank(model.capacity), OnRank(model.t_initial)
         self._flagged = False  # the guard flagged a particle (on some rank: its codes are in d_bad)
         self._error: BaseException | None = None  # the first exception raised in this rank's callback
         self._agreed = 0  # the last step whose outcome this rank has agreed with the others
@@ -415,10 +416,7 @@ class LammpsEngine:
         if self.storage is not None:
             s.props["stored"][:] = self.storage.stored(s)
         else:
-            if self._stored_of is None or self._stored_of[0] is not s.rows:  # this rank's C_i and T0_i, once per set of rows
-                self._stored_of = (s.rows, model.capacity[s.rows], model.t_initial[s.rows])
-            _, capacity, t0 = self._stored_of
-            s.props["stored"][:] = capacity * (s.temperature - t0)
+            s.props["stored"][:] = self._capacity(s.rows) * (s.temperature - self._t_initial(s.rows))
         n = 1 + len(self.terms)  # compute reduce gives a scalar for one input, a vector for more
         sums = [lmp.extract_compute("ledger", 0, 0)] if n == 1 else [lmp.extract_compute("ledger", 0, 1)[i] for i in range(n)]
         return Segment(time=s.t, energies=dict(zip(self.terms, sums[1:])), stored=sums[0],
