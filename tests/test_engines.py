@@ -199,23 +199,36 @@ def test_frozen_bed_contact_kernel_gives_the_answers_of_pair_granular(tmp_path, 
         assert a["energy"][k] == pytest.approx(b["energy"][k], rel=1e-9, abs=1e-15)
 
 
+def spy_on_laws(monkeypatch, see) -> list[int]:
+    """Every law a LAMMPS engine runs calls see(state) before it; the number of laws of each engine
+    started, in a list that fills as they start."""
+    laws: list[int] = []
+    start = LammpsEngine.start
+
+    def spying(self, folder):
+        laws.append(len(self.laws))
+        self.laws = [(lambda s, law=law: (see(s), law(s))[1], term, native) for law, term, native in self.laws]
+        return start(self, folder)
+
+    monkeypatch.setattr(LammpsEngine, "start", spying)
+    return laws
+
+
+def short_scan(output_interval: float):
+    """A small frozen bed under a 0.4 mm scan at steps of 0.1 ms, no figures."""
+    return make_scene(bed={"length": 0.6e-3, "width": 0.4e-3, "thickness": 0.2e-3},
+                      laser={"path": [[0.5e-3, 0.2e-3], [0.1e-3, 0.2e-3]], "radius": 100e-6},
+                      numerics={"timestep": 1e-4, "output_interval": output_interval, "cooldown": 3e-4}, output={"figures": False})
+
+
 def test_a_frozen_beds_laws_see_one_rows_array_for_the_whole_run(tmp_path, monkeypatch):
     """The laws keep what they derive from a rank's particles (the beam's runs of them, the contact
     operator, the surface laws' values) by the identity of the rows array they are handed: on a
     frozen bed it is one array from the first step to the last, across the output segments (a new
     array with the same ids at each segment made every law build its cache again at every output)."""
     seen: list[tuple] = []
-    start = LammpsEngine.start
-
-    def spying(self, folder):
-        self.laws = [(lambda s, law=law: (seen.append((s.rows, s.reach_rows)), law(s))[1], term, native)
-                     for law, term, native in self.laws]
-        return start(self, folder)
-
-    monkeypatch.setattr(LammpsEngine, "start", spying)
-    s = make_scene(bed={"length": 0.6e-3, "width": 0.4e-3, "thickness": 0.2e-3}, laser={"path": [[0.5e-3, 0.2e-3], [0.1e-3, 0.2e-3]], "radius": 100e-6},
-                   numerics={"timestep": 1e-4, "output_interval": 2e-4, "cooldown": 3e-4}, output={"figures": False})
-    summary = case.run(s, tmp_path / "c")
+    spy_on_laws(monkeypatch, lambda s: seen.append((s.rows, s.reach_rows)))
+    summary = case.run(short_scan(output_interval=2e-4), tmp_path / "c")
     assert summary["status"] == "ok", summary.get("error")
     assert summary["steps"] >= 3 * 2  # several segments
     rows, reach = seen[0]
@@ -261,18 +274,8 @@ def test_the_laws_run_once_per_step_not_again_at_each_segments_setup(tmp_path, m
     are computed at each integrated step only, at that step's own time (they were computed once
     more at the setup, the heat thrown away by fix heat/flow), one output a step included."""
     calls: list[float] = []
-    laws: list[int] = []
-    start = LammpsEngine.start
-
-    def counting(self, folder):
-        laws.append(len(self.laws))
-        self.laws = [(lambda s, law=law: (calls.append(s.t), law(s))[1], term, native) for law, term, native in self.laws]
-        return start(self, folder)
-
-    monkeypatch.setattr(LammpsEngine, "start", counting)
-    s = make_scene(bed={"length": 0.6e-3, "width": 0.4e-3, "thickness": 0.2e-3}, laser={"path": [[0.5e-3, 0.2e-3], [0.1e-3, 0.2e-3]], "radius": 100e-6},
-                   numerics={"timestep": 1e-4, "output_interval": 1e-4, "cooldown": 3e-4}, output={"figures": False})
-    summary = case.run(s, tmp_path / "c")
+    laws = spy_on_laws(monkeypatch, lambda s: calls.append(s.t))
+    summary = case.run(short_scan(output_interval=1e-4), tmp_path / "c")
     assert summary["status"] == "ok", summary.get("error")
     steps, dt = summary["steps"], summary["timestep_s"]
     assert laws and len(calls) == steps * laws[0]
