@@ -80,7 +80,7 @@ def run(scene: Scene, out: Path, *, run_case: Callable[..., dict], prepare: Call
     claim(out, "case")
     with exclusive(out):
         same = _same_build(out, scene)  # (before its scene.toml is removed below)
-        done = finished_layers(out, scene, engine) if same else []
+        done = _kept_layers(out, scene, engine) if same else []
         remove_ours(out, [SUMMARY] + BUILD_FILES + list(stale or []))  # nothing of an earlier run beside the build's files
         remove_layer_folders(out, keep=len(done) + 1 if same else 0)  # the next one may hold a checkpoint
         remove_checkpoint(out)
@@ -178,8 +178,11 @@ def finished_layers(out: Path, scene: Scene, engine: str) -> list[tuple[dict, be
     summary is ok, from the same engine, its scene.toml the one this build gives it, and its bed
     and the files the next layer and the merge read are whole (_layer_files_whole). A build that
     finished runs again from the start, as a case does."""
-    if not _same_build(out, scene):
-        return []
+    return _kept_layers(out, scene, engine) if _same_build(out, scene) else []
+
+
+def _kept_layers(out: Path, scene: Scene, engine: str) -> list[tuple[dict, bed_mod.BedData]]:
+    """finished_layers of a folder already known to hold an unfinished build of `scene`."""
     done: list[tuple[dict, bed_mod.BedData]] = []
     chi = None
     for k in range(1, scene.layers.count + 1):
